@@ -1,0 +1,122 @@
+"""The ``quadfleet`` command. Heavy modules are imported inside the commands so ``--help`` stays fast.
+
+Exit codes: 0 success, 1 the run diverged or a component failed (the log is finished and says why),
+2 bad input (scenario, option, file; nothing is written), 130/143 interrupted by SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+from quadfleet import __version__
+
+
+def _fail_input(exc: Exception) -> None:
+    click.echo(f"error: {exc}", err=True)
+    sys.exit(2)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="quadfleet")
+def main() -> None:
+    """Co-simulation of a quadrotor formation under the AFTNTSC controller (and its baselines).
+
+    Start with `quadfleet run` (the paper's Simulation I), then `quadfleet analyze paper-sim1.mcap`.
+    """
+
+
+@main.command()
+@click.argument("scenario", required=False, default=None)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="MCAP log to write (default: <scenario name>.mcap).",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a scenario value, e.g. --set outer.k1=0.1 --set method=ftc (repeatable).",
+)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+def run(scenario: str | None, output: str | None, overrides: tuple[str, ...], quiet: bool) -> None:
+    """Run SCENARIO (a built-in name or a TOML file; default paper-sim1) and write an MCAP log."""
+    from quadfleet.cli.progress import ProgressBar
+    from quadfleet.cosim.runner import run_scenario
+    from quadfleet.errors import ConnectionError_, ScenarioError
+    from quadfleet.scenarios.loader import DEFAULT_SCENARIO, load_scenario
+
+    try:
+        sc = load_scenario(scenario, overrides)
+        out = output or f"{sc.get('name') or (scenario or DEFAULT_SCENARIO)}.mcap"
+        bar = None if quiet else ProgressBar(f"{sc.get('name', 'run')} [{sc['method']}]", float(sc["duration"]))
+        result = run_scenario(sc, out, progress=None if bar is None else bar.update)
+    except (ScenarioError, ConnectionError_) as exc:
+        _fail_input(exc)
+        return
+    if bar is not None:
+        bar.close()
+    click.echo(
+        f"{result.status}: {result.t_end:.3f} s simulated in {result.wall_time:.2f} s wall "
+        f"(real-time factor {result.real_time_factor:.1f}), {result.steps} steps; log: {result.log_path}"
+    )
+    if result.exit_code != 0:
+        click.echo(f"stopped: {result.reason}", err=True)
+    sys.exit(result.exit_code)
+
+
+@main.group()
+def scenario() -> None:
+    """List and show scenarios."""
+
+
+@scenario.command("list")
+def scenario_list() -> None:
+    """The built-in scenarios."""
+    from quadfleet.scenarios.loader import builtin_names, load_scenario
+
+    for name in builtin_names():
+        sc = load_scenario(name)
+        click.echo(f"{name:24s} {sc.get('description', '')}")
+
+
+@scenario.command("show")
+@click.argument("name")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")
+def scenario_show(name: str, overrides: tuple[str, ...]) -> None:
+    """Print the resolved scenario NAME (built-in or file) as TOML, with every gain filled in."""
+    from quadfleet.cosim.builder import build_system, resolved_scenario
+    from quadfleet.errors import ConnectionError_, ScenarioError
+    from quadfleet.scenarios.loader import dumps, load_scenario
+
+    try:
+        sc = load_scenario(name, overrides)
+        click.echo(dumps(resolved_scenario(sc, build_system(sc))), nl=False)
+    except (ScenarioError, ConnectionError_) as exc:
+        _fail_input(exc)
+
+
+def _register_optional_commands() -> None:
+    """Commands that live in their own modules (added as they exist)."""
+    import importlib
+
+    for module, attr in (
+        ("quadfleet.cli.analyze_cmd", "analyze"),
+        ("quadfleet.cli.plot_cmd", "plot"),
+        ("quadfleet.cli.montecarlo_cmd", "montecarlo"),
+        ("quadfleet.cli.fmu_cmd", "export_fmus"),
+    ):
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name == module:
+                continue
+            raise
+        main.add_command(getattr(mod, attr))
+
+
+_register_optional_commands()

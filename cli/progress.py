@@ -1,0 +1,46 @@
+"""A dependency-free progress bar on stderr: redrawn in place on a terminal, a line per 10 % otherwise."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class ProgressBar:
+    """Shows done/total with elapsed wall time and, for simulations, the real-time factor."""
+
+    def __init__(self, label: str, sim_duration: float | None = None, stream=None, width: int = 30):
+        self.label = label
+        self.sim_duration = sim_duration
+        self.stream = stream or sys.stderr
+        self.width = width
+        self.start = time.perf_counter()
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._last_decile = -1
+        self._drawn = False
+
+    def update(self, done: int, total: int, note: str = "") -> None:
+        frac = done / total if total else 1.0
+        elapsed = time.perf_counter() - self.start
+        filled = int(round(frac * self.width))
+        bar = "#" * filled + "-" * (self.width - filled)
+        extra = ""
+        if self.sim_duration is not None and elapsed > 0:
+            extra = f" t={frac * self.sim_duration:7.2f} s  x{frac * self.sim_duration / elapsed:5.1f} real time"
+        elif done and frac < 1:
+            extra = f" eta {elapsed / done * (total - done):5.0f} s"
+        line = f"{self.label} [{bar}] {100 * frac:5.1f}%{extra} {elapsed:6.1f} s{(' ' + note) if note else ''}"
+        if self.tty:
+            self.stream.write("\r" + line)
+            self._drawn = True
+        else:
+            decile = int(frac * 10)
+            if decile != self._last_decile:
+                self._last_decile = decile
+                self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self._drawn:
+            self.stream.write("\n")
+            self.stream.flush()

@@ -1,0 +1,248 @@
+"""The co-simulation component interface, modelled on FMI 3.0 co-simulation.
+
+Every component (plant, leader reference, outer loop, inner loop, baselines) is a subclass of
+:class:`Component`. It declares a variable table (:class:`Variable`: name, causality, variability, shape,
+unit, start, description) that is fixed at instantiation (its shapes may depend on structural parameters
+such as the number of agents, as FMI 3.0 structural parameters do), and it follows the FMI lifecycle:
+
+    instantiate(parameters) -> enter_initialization_mode(t0) -> [set inputs] -> exit_initialization_mode()
+    -> loop { set_input(...) ; do_step(t, h) ; get_output(...) } -> terminate()
+
+Inputs and outputs are exchanged as whole numpy arrays (FMI 3.0 array variables), never one scalar at a
+time. ``get_state`` / ``set_state`` snapshot and restore the complete internal state (FMI's
+getFMUState/setFMUState), which the master uses for determinism checks and users for what-if branching.
+
+Components never reach into each other: everything a component knows arrives through its inputs and its
+parameters. The FMU slave adapters in ``quadfleet.fmus`` are thin wrappers over these same classes.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from quadfleet.errors import ScenarioError
+
+Causality = Literal["parameter", "input", "output", "local"]
+Variability = Literal["constant", "fixed", "tunable", "discrete", "continuous"]
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One entry of a component's variable table (FMI 3.0 ``<Float64>`` with ``<Dimension>``s)."""
+
+    name: str
+    causality: Causality
+    variability: Variability
+    shape: tuple[int, ...]
+    unit: str
+    start: Any
+    description: str
+    dtype: str = "float64"  # "float64", "int64" or "bool"; parameters may also be "string"
+
+    @property
+    def size(self) -> int:
+        """Number of scalars (1 for a scalar variable)."""
+        return int(np.prod(self.shape)) if self.shape else 1
+
+
+@dataclass
+class ParameterSpec:
+    """A parameter a component accepts at instantiation, with its default and validation rule."""
+
+    name: str
+    default: Any
+    unit: str
+    description: str
+    kind: str = "float"  # "float", "int", "bool", "str", "array"
+    shape: tuple[int, ...] | None = None  # for arrays; -1 marks a dimension that depends on others
+    minimum: float | None = None
+    exclusive_minimum: bool = False
+    choices: tuple[str, ...] | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def _check_parameter(spec: ParameterSpec, value: Any, prefix: str) -> Any:
+    """Validate and normalise one parameter value; raise ScenarioError naming the field and value."""
+    fname = f"{prefix}{spec.name}"
+    if spec.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise ScenarioError(fname, value, "expected a number")
+        value = float(value)
+        if not np.isfinite(value):
+            raise ScenarioError(fname, value, "must be finite")
+    elif spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ScenarioError(fname, value, "expected an integer")
+        value = int(value)
+    elif spec.kind == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise ScenarioError(fname, value, "expected true or false")
+        value = bool(value)
+    elif spec.kind == "str":
+        if not isinstance(value, str):
+            raise ScenarioError(fname, value, "expected a string")
+        if spec.choices is not None and value not in spec.choices:
+            raise ScenarioError(fname, value, f"must be one of {', '.join(spec.choices)}")
+    elif spec.kind == "array":
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ScenarioError(fname, value, "expected an array of numbers") from None
+        if spec.shape is not None:
+            if arr.ndim != len(spec.shape) or any(
+                want != -1 and want != got for want, got in zip(spec.shape, arr.shape)
+            ):
+                want = "x".join("N" if s == -1 else str(s) for s in spec.shape)
+                raise ScenarioError(fname, value, f"expected shape {want}, got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ScenarioError(fname, value, "must be finite")
+        value = arr
+    if spec.minimum is not None and spec.kind in ("float", "int"):
+        bad = value <= spec.minimum if spec.exclusive_minimum else value < spec.minimum
+        if bad:
+            rel = ">" if spec.exclusive_minimum else ">="
+            raise ScenarioError(fname, value, f"must be {rel} {spec.minimum}")
+    if spec.minimum is not None and spec.kind == "array":
+        bad = np.any(value <= spec.minimum) if spec.exclusive_minimum else np.any(value < spec.minimum)
+        if bad:
+            rel = ">" if spec.exclusive_minimum else ">="
+            raise ScenarioError(fname, value.tolist(), f"every entry must be {rel} {spec.minimum}")
+    return value
+
+
+class Component:
+    """Base class of every co-simulation component.
+
+    Subclasses set ``PARAMETERS`` (a tuple of :class:`ParameterSpec`), implement :meth:`_declare`
+    (returning the variable table for the resolved parameters), :meth:`_initialize` (set the internal
+    state from parameters and the current inputs at ``t0``), :meth:`_step` (advance from ``t`` to
+    ``t + h`` with the inputs held, writing outputs in place), and list their internal state attribute
+    names in ``STATE``. Outputs live in ``self.outputs`` (name -> array), inputs in ``self.inputs``.
+    """
+
+    PARAMETERS: ClassVar[tuple[ParameterSpec, ...]] = ()
+    STATE: ClassVar[tuple[str, ...]] = ()
+    KIND: ClassVar[str] = "component"
+    #: outputs after exit_initialization_mode depend on the inputs (controllers) or not (plant, leader)
+    FEEDTHROUGH: ClassVar[bool] = True
+    #: "start": a sampled controller, whose outputs after do_step(t, h) are the command computed from the
+    #: inputs at t and held over [t, t + h); "end": a continuous-time model, outputs are the values at t + h
+    OUTPUTS_AT: ClassVar[str] = "start"
+
+    def __init__(self, name: str, parameters: dict[str, Any] | None = None):
+        """Instantiate: validate the parameters and build the variable table (FMI instantiate)."""
+        self.name = name
+        given = dict(parameters or {})
+        known = {p.name for p in self.PARAMETERS}
+        for key in given:
+            if key not in known:
+                raise ScenarioError(f"{name}.{key}", given[key], "unknown parameter")
+        self.params: dict[str, Any] = {}
+        for spec in self.PARAMETERS:
+            raw = given.get(spec.name, spec.default)
+            self.params[spec.name] = _check_parameter(spec, raw, f"{name}.")
+        self._validate_parameters()
+        self.variables: tuple[Variable, ...] = tuple(self._declare())
+        self._by_name = {v.name: v for v in self.variables}
+        self.inputs: dict[str, np.ndarray] = {}
+        self.outputs: dict[str, np.ndarray] = {}
+        for v in self.variables:
+            if v.causality in ("input", "output"):
+                buf = np.zeros(v.shape, dtype=v.dtype)
+                if v.start is not None:
+                    buf[...] = v.start
+                (self.inputs if v.causality == "input" else self.outputs)[v.name] = buf
+        self.time = 0.0
+        self._phase = "instantiated"
+
+    # --- hooks for subclasses -------------------------------------------------------------------
+    def _validate_parameters(self) -> None:
+        """Cross-parameter checks (shapes that must agree, radii ordering); raise ScenarioError."""
+
+    def _declare(self) -> list[Variable]:
+        raise NotImplementedError
+
+    def _initialize(self, t0: float) -> None:
+        """Set internal state and initial outputs at t0 from parameters and current inputs."""
+
+    def _step(self, t: float, h: float) -> None:
+        raise NotImplementedError
+
+    # --- FMI-style lifecycle ----------------------------------------------------------------------
+    def variable(self, name: str) -> Variable:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"component '{self.name}' has no variable '{name}'") from None
+
+    def enter_initialization_mode(self, t0: float = 0.0) -> None:
+        self.time = float(t0)
+        self._phase = "initialization"
+
+    def exit_initialization_mode(self) -> None:
+        self._initialize(self.time)
+        self._phase = "stepping"
+
+    def set_input(self, name: str, value: np.ndarray) -> None:
+        """Copy ``value`` into the input buffer ``name`` (shape-checked by broadcasting)."""
+        self.inputs[name][...] = value
+
+    def get_output(self, name: str) -> np.ndarray:
+        """The current value of output ``name`` (a live view: copy it if you keep it)."""
+        return self.outputs[name]
+
+    def do_step(self, t: float, h: float) -> None:
+        """Advance from ``t`` to ``t + h`` with the current inputs held constant (FMI doStep)."""
+        self._step(t, h)
+        self.time = t + h
+
+    def terminate(self) -> None:
+        self._phase = "terminated"
+
+    def get_state(self) -> dict[str, Any]:
+        """A deep snapshot of the complete internal state, outputs and inputs (FMI getFMUState)."""
+        return copy.deepcopy(
+            {
+                "time": self.time,
+                "state": {k: getattr(self, k) for k in self.STATE},
+                "inputs": self.inputs,
+                "outputs": self.outputs,
+            }
+        )
+
+    def set_state(self, snapshot: dict[str, Any]) -> None:
+        """Restore a snapshot taken by :meth:`get_state` (FMI setFMUState)."""
+        snap = copy.deepcopy(snapshot)
+        self.time = snap["time"]
+        for k, v in snap["state"].items():
+            setattr(self, k, v)
+        for k, v in snap["inputs"].items():
+            self.inputs[k][...] = v
+        for k, v in snap["outputs"].items():
+            self.outputs[k][...] = v
+
+    # --- helpers for subclasses -------------------------------------------------------------------
+    @classmethod
+    def parameter_defaults(cls) -> dict[str, Any]:
+        return {p.name: p.default for p in cls.PARAMETERS}
+
+
+def var(
+    name: str,
+    causality: Causality,
+    shape: tuple[int, ...],
+    unit: str,
+    description: str,
+    start: Any = 0.0,
+    variability: Variability | None = None,
+    dtype: str = "float64",
+) -> Variable:
+    """Shorthand for :class:`Variable` with the usual variability for each causality."""
+    if variability is None:
+        variability = "continuous" if causality in ("input", "output", "local") else "fixed"
+        if dtype != "float64":
+            variability = "discrete"
+    return Variable(name, causality, variability, tuple(shape), unit, start, description, dtype)

@@ -1,0 +1,123 @@
+"""Quaternion conventions of the paper (spec §1.2), in one place, vectorised over leading axes.
+
+``Q = [q1, q2, q3, eta]``: scalar **last**, unit norm. ``R(Q) = (eta^2 - q.q) I + 2 q q^T - 2 eta S(q)``
+maps inertial (NED) coordinates into body coordinates (``v_B = R v_E``). Kinematics
+``Qdot = 1/2 E(Q) w`` with ``E(Q) = [eta I + S(q); -q^T]`` and ``w`` the body rate. The product is the
+**corrected** eq. (4): ``Q1 (x) Q2 = [eta1 q2 + eta2 q1 + S(q1) q2; eta1 eta2 - q1.q2]``, for which
+``R(Q1 (x) Q2) = R(Q2) R(Q1)``.
+
+Every function accepts arrays whose last axis is the quaternion (4) or vector (3) axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def skew(a: np.ndarray) -> np.ndarray:
+    """S(a) with S(a) b = a x b; shape (..., 3) -> (..., 3, 3)."""
+    a = np.asarray(a, dtype=float)
+    z = np.zeros(a.shape[:-1])
+    x, y, w = a[..., 0], a[..., 1], a[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+
+
+def rotation(Q: np.ndarray) -> np.ndarray:
+    """R(Q) as printed (inertial -> body); shape (..., 4) -> (..., 3, 3)."""
+    Q = np.asarray(Q, dtype=float)
+    q, eta = Q[..., :3], Q[..., 3]
+    qq = np.sum(q * q, axis=-1)
+    eye = np.broadcast_to(np.eye(3), Q.shape[:-1] + (3, 3))
+    return (
+        (eta**2 - qq)[..., None, None] * eye
+        + 2.0 * q[..., :, None] * q[..., None, :]
+        - 2.0 * eta[..., None, None] * skew(q)
+    )
+
+
+def body_z_inertial(Q: np.ndarray) -> np.ndarray:
+    """R(Q)^T e3: the body b3 axis in inertial coordinates; shape (..., 4) -> (..., 3)."""
+    Q = np.asarray(Q, dtype=float)
+    q1, q2, q3, eta = Q[..., 0], Q[..., 1], Q[..., 2], Q[..., 3]
+    # third row of R, i.e. R^T e3 = column of R^T = row 3 of R
+    return np.stack([2.0 * (q1 * q3 + eta * q2), 2.0 * (q2 * q3 - eta * q1), eta**2 - q1**2 - q2**2 + q3**2], -1)
+
+
+def kinematics_matrix(Q: np.ndarray) -> np.ndarray:
+    """E(Q) = [eta I + S(q); -q^T], shape (..., 4) -> (..., 4, 3)."""
+    Q = np.asarray(Q, dtype=float)
+    q, eta = Q[..., :3], Q[..., 3]
+    top = eta[..., None, None] * np.eye(3) + skew(q)
+    return np.concatenate([top, -q[..., None, :]], axis=-2)
+
+
+def derivative(Q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Qdot = 1/2 E(Q) w (eq. 2), written out for speed; shapes (..., 4), (..., 3) -> (..., 4)."""
+    q, eta = Q[..., :3], Q[..., 3:4]
+    dq = 0.5 * (eta * w + np.cross(q, w))
+    deta = -0.5 * np.sum(q * w, axis=-1, keepdims=True)
+    return np.concatenate([dq, deta], axis=-1)
+
+
+def product(Q1: np.ndarray, Q2: np.ndarray) -> np.ndarray:
+    """Corrected eq. (4): R(Q1 (x) Q2) = R(Q2) R(Q1)."""
+    Q1 = np.asarray(Q1, dtype=float)
+    Q2 = np.asarray(Q2, dtype=float)
+    q1, e1 = Q1[..., :3], Q1[..., 3:4]
+    q2, e2 = Q2[..., :3], Q2[..., 3:4]
+    vec = e1 * q2 + e2 * q1 + np.cross(q1, q2)
+    sc = e1 * e2 - np.sum(q1 * q2, axis=-1, keepdims=True)
+    return np.concatenate([vec, sc], axis=-1)
+
+
+def inverse(Q: np.ndarray) -> np.ndarray:
+    """Q^-1 = [-q; eta] for a unit quaternion."""
+    Q = np.asarray(Q, dtype=float)
+    return np.concatenate([-Q[..., :3], Q[..., 3:]], axis=-1)
+
+
+def error(Qd: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Attitude error Q~ = Qd^-1 (x) Q with the shortest-rotation sign (eta~ >= 0); R(Q~) = R(Q) R(Qd)^T."""
+    Qe = product(inverse(Qd), Q)
+    sign = np.where(Qe[..., 3:4] < 0.0, -1.0, 1.0)
+    return Qe * sign
+
+
+def from_rotation(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (this convention) of a rotation matrix R (inertial -> body), Shepperd's method.
+
+    Inverse of :func:`rotation` up to sign; the result has eta >= 0.
+    """
+    R = np.asarray(R, dtype=float)
+    batch = R.shape[:-2]
+    Rf = R.reshape(-1, 3, 3)
+    out = np.empty((Rf.shape[0], 4))
+    for n, M in enumerate(Rf):
+        tr = M[0, 0] + M[1, 1] + M[2, 2]
+        if tr > 0.0:
+            eta = 0.5 * np.sqrt(1.0 + tr)
+            f = 0.25 / eta
+            q = np.array([(M[1, 2] - M[2, 1]) * f, (M[2, 0] - M[0, 2]) * f, (M[0, 1] - M[1, 0]) * f])
+        else:
+            i = int(np.argmax([M[0, 0], M[1, 1], M[2, 2]]))
+            j, k = (i + 1) % 3, (i + 2) % 3
+            qi = 0.5 * np.sqrt(max(1.0 + M[i, i] - M[j, j] - M[k, k], 0.0))
+            f = 0.25 / qi
+            q = np.empty(3)
+            q[i] = qi
+            q[j] = (M[i, j] + M[j, i]) * f
+            q[k] = (M[i, k] + M[k, i]) * f
+            eta = (M[j, k] - M[k, j]) * f
+        Qn = np.concatenate([q, [eta]])
+        out[n] = Qn if Qn[3] >= 0 else -Qn
+    return out.reshape(batch + (4,))
+
+
+def normalize(Q: np.ndarray) -> np.ndarray:
+    """Q / |Q| along the last axis."""
+    return Q / np.linalg.norm(Q, axis=-1, keepdims=True)
+
+
+def yaw(psi: float) -> np.ndarray:
+    """Unit quaternion of a rotation by psi about e3 (this convention)."""
+    return np.array([0.0, 0.0, np.sin(psi / 2.0), np.cos(psi / 2.0)])

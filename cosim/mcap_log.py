@@ -1,0 +1,396 @@
+"""The MCAP run log: self-describing JSON topics, the scenario as metadata, Foxglove 3D scene topics.
+
+Every custom topic carries a JSON Schema generated from the component's variable table (name, unit,
+description, shape), so any MCAP reader can decode it without quadfleet. Messages are serialised with
+orjson (about 5 µs for a fleet-wide message instead of about 30 µs with ``json``; see README). Log
+times are simulation times in nanoseconds, so the same scenario and seed give byte-identical files.
+
+Topics: ``/signals/<component>``, ``/vehicles/<j>/<component>``, ``/scene`` (``foxglove.SceneUpdate``),
+``/tf`` (``foxglove.FrameTransform``), ``/events``. Metadata: ``scenario``, ``software``, ``run``
+(the final status, written when the log is finished).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+import orjson
+from mcap.writer import CompressionType, Writer
+from quadfleet.components.interface import Component, Variable
+
+NUMPY = orjson.OPT_SERIALIZE_NUMPY
+
+
+def _ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+def _array_schema(v: Variable, shape: tuple[int, ...]) -> dict:
+    leaf: dict[str, Any] = {"type": "integer" if v.dtype.startswith("int") else "number"}
+    node = leaf
+    for n in reversed(shape):
+        node = {"type": "array", "minItems": n, "maxItems": n, "items": node}
+    node = dict(node)
+    node["description"] = f"{v.description} [{v.unit}]" if v.unit else v.description
+    return node
+
+
+def signals_schema(comp: Component) -> dict:
+    """JSON Schema of a component's ``/signals`` message: ``t`` plus every output."""
+    props: dict[str, Any] = {"t": {"type": "number", "description": "simulation time the values refer to [s]"}}
+    for v in comp.variables:
+        if v.causality == "output":
+            props[v.name] = _array_schema(v, v.shape)
+    return {
+        "title": f"quadfleet.signals.{comp.KIND}",
+        "description": f"All outputs of component '{comp.name}' ({type(comp).__name__})",
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+    }
+
+
+def vehicle_schema(comp: Component, names: list[str]) -> dict:
+    props: dict[str, Any] = {"t": {"type": "number", "description": "simulation time [s]"}}
+    for name in names:
+        v = comp.variable(name)
+        props[name] = _array_schema(v, v.shape[1:])
+    return {
+        "title": f"quadfleet.vehicle.{comp.KIND}",
+        "description": f"One follower's slice of the internals of '{comp.name}' ({type(comp).__name__})",
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+    }
+
+
+EVENT_SCHEMA = {
+    "title": "quadfleet.Event",
+    "description": "Run status changes",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "simulation time [s]"},
+        "kind": {"type": "string", "description": "started | finished | diverged | component_error | interrupted"},
+        "message": {"type": "string"},
+    },
+    "required": ["t", "kind", "message"],
+}
+
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
+_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}, "required": list("rgba")}
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
+    "required": ["sec", "nsec"],
+}
+_POSE = {
+    "type": "object",
+    "properties": {"position": _VEC3, "orientation": _QUAT},
+    "required": ["position", "orientation"],
+}
+
+FRAME_TRANSFORM_SCHEMA = {
+    "title": "foxglove.FrameTransform",
+    "description": "A transform between two reference frames in 3D space",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": _VEC3,
+        "rotation": _QUAT,
+    },
+    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
+
+_SPHERE = {
+    "type": "object",
+    "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
+    "required": ["pose", "size", "color"],
+}
+_LINE = {
+    "type": "object",
+    "properties": {
+        "type": {"type": "integer", "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"},
+        "pose": _POSE,
+        "thickness": {"type": "number"},
+        "scale_invariant": {"type": "boolean"},
+        "points": {"type": "array", "items": _VEC3},
+        "color": _COLOR,
+        "colors": {"type": "array", "items": _COLOR},
+        "indices": {"type": "array", "items": {"type": "integer"}},
+    },
+    "required": ["type", "pose", "thickness", "scale_invariant", "points", "color", "colors", "indices"],
+}
+_TEXT = {
+    "type": "object",
+    "properties": {
+        "pose": _POSE,
+        "billboard": {"type": "boolean"},
+        "font_size": {"type": "number"},
+        "scale_invariant": {"type": "boolean"},
+        "color": _COLOR,
+        "text": {"type": "string"},
+    },
+    "required": ["pose", "billboard", "font_size", "scale_invariant", "color", "text"],
+}
+_ENTITY = {
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "frame_id": {"type": "string"},
+        "id": {"type": "string"},
+        "lifetime": _TIME,
+        "frame_locked": {"type": "boolean"},
+        "metadata": {"type": "array", "items": {"type": "object"}},
+        "arrows": {"type": "array", "items": {"type": "object"}},
+        "cubes": {"type": "array", "items": {"type": "object"}},
+        "spheres": {"type": "array", "items": _SPHERE},
+        "cylinders": {"type": "array", "items": {"type": "object"}},
+        "lines": {"type": "array", "items": _LINE},
+        "triangles": {"type": "array", "items": {"type": "object"}},
+        "texts": {"type": "array", "items": _TEXT},
+        "models": {"type": "array", "items": {"type": "object"}},
+    },
+    "required": [
+        "timestamp",
+        "frame_id",
+        "id",
+        "lifetime",
+        "frame_locked",
+        "metadata",
+        "arrows",
+        "cubes",
+        "spheres",
+        "cylinders",
+        "lines",
+        "triangles",
+        "texts",
+        "models",
+    ],
+}
+SCENE_UPDATE_SCHEMA = {
+    "title": "foxglove.SceneUpdate",
+    "description": "An update to the entities displayed in a 3D scene",
+    "type": "object",
+    "properties": {
+        "deletions": {"type": "array", "items": {"type": "object"}},
+        "entities": {"type": "array", "items": _ENTITY},
+    },
+    "required": ["deletions", "entities"],
+}
+
+IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+ZERO_TIME = {"sec": 0, "nsec": 0}
+PALETTE = [
+    (0.12, 0.47, 0.71),
+    (1.0, 0.5, 0.05),
+    (0.17, 0.63, 0.17),
+    (0.84, 0.15, 0.16),
+    (0.58, 0.4, 0.74),
+    (0.55, 0.34, 0.29),
+    (0.89, 0.47, 0.76),
+    (0.5, 0.5, 0.5),
+    (0.74, 0.74, 0.13),
+    (0.09, 0.75, 0.81),
+]
+
+
+def _stamp(t: float) -> dict:
+    ns = _ns(t)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _entity(t: float, eid: str, frame: str = "world", **prims: list) -> dict:
+    ent = {
+        "timestamp": _stamp(t),
+        "frame_id": frame,
+        "id": eid,
+        "lifetime": ZERO_TIME,
+        "frame_locked": frame != "world",
+        "metadata": [],
+        "arrows": [],
+        "cubes": [],
+        "spheres": [],
+        "cylinders": [],
+        "lines": [],
+        "triangles": [],
+        "texts": [],
+        "models": [],
+    }
+    ent.update(prims)
+    return ent
+
+
+def _xyz(p) -> dict:
+    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+def _sphere(center, diameter: float, rgba) -> dict:
+    r, g, b, a = rgba
+    return {
+        "pose": {"position": _xyz(center), "orientation": IDENTITY_POSE["orientation"]},
+        "size": {"x": diameter, "y": diameter, "z": diameter},
+        "color": {"r": r, "g": g, "b": b, "a": a},
+    }
+
+
+class RunLog:
+    """Writes one run's MCAP file. Always call :meth:`finish` (the runner does, on every exit path)."""
+
+    def __init__(self, path: str | Path, scenario_toml: str, software: dict[str, str]):
+        self.path = Path(path)
+        self._fh: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        self.writer = Writer(self._fh, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+        self.writer.start(profile="", library="quadfleet")
+        self.writer.add_metadata("scenario", {"toml": scenario_toml})
+        self.writer.add_metadata("software", dict(software))
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._signal_msgs: dict[str, tuple[int, dict]] = {}
+        self._vehicle_msgs: dict[str, list[tuple[int, dict, list[str]]]] = {}
+        self._seq = 0
+        self._event_ch = self._channel("/events", EVENT_SCHEMA)
+        self._scene_ch: int | None = None
+        self._tf_ch: int | None = None
+        self.finished = False
+
+    def _channel(self, topic: str, schema: dict) -> int:
+        title = schema["title"]
+        data = json.dumps(schema, sort_keys=True).encode()
+        key = title + ":" + data.decode()
+        if key not in self._schemas:
+            self._schemas[key] = self.writer.register_schema(name=title, encoding="jsonschema", data=data)
+        ch = self.writer.register_channel(topic=topic, message_encoding="json", schema_id=self._schemas[key])
+        self._channels[topic] = ch
+        return ch
+
+    def _write(self, ch: int, t: float, data: bytes) -> None:
+        ns = _ns(t)
+        self.writer.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=data, sequence=self._seq)
+        self._seq += 1
+
+    # --- registration -----------------------------------------------------------------------------
+    def add_component(self, comp: Component, vehicle_internals: list[str] | None = None) -> None:
+        """Register ``/signals/<name>`` and, for the named internals, ``/vehicles/<j>/<name>``."""
+        ch = self._channel(f"/signals/{comp.name}", signals_schema(comp))
+        msg: dict[str, Any] = {"t": 0.0}
+        for v in comp.variables:
+            if v.causality == "output":
+                msg[v.name] = comp.outputs[v.name]
+        self._signal_msgs[comp.name] = (ch, msg)
+        if vehicle_internals:
+            n = comp.outputs[vehicle_internals[0]].shape[0]
+            schema = vehicle_schema(comp, vehicle_internals)
+            entries = []
+            for j in range(n):
+                vch = self._channel(f"/vehicles/{j + 1}/{comp.name}", schema)
+                entries.append((vch, {"t": 0.0}, vehicle_internals))
+            self._vehicle_msgs[comp.name] = entries
+
+    # --- per-step logging ---------------------------------------------------------------------------
+    def log_signals(self, name: str, t: float) -> None:
+        ch, msg = self._signal_msgs[name]
+        msg["t"] = t
+        self._write(ch, t, orjson.dumps(msg, option=NUMPY))
+
+    def log_vehicles(self, comp: Component, t: float) -> None:
+        for j, (ch, msg, names) in enumerate(self._vehicle_msgs.get(comp.name, ())):
+            msg["t"] = t
+            for name in names:
+                row = comp.outputs[name][j]
+                msg[name] = row if isinstance(row, np.ndarray) else row.item()
+            self._write(ch, t, orjson.dumps(msg, option=NUMPY))
+
+    def event(self, t: float, kind: str, message: str) -> None:
+        self._write(self._event_ch, t, orjson.dumps({"t": t, "kind": kind, "message": message}))
+
+    # --- Foxglove 3D scene ----------------------------------------------------------------------------
+    def setup_scene(self, obstacles: list[dict], n_vehicles: int, trail_length: int, vehicle_radius: float) -> None:
+        self._scene_ch = self._channel("/scene", SCENE_UPDATE_SCHEMA)
+        self._tf_ch = self._channel("/tf", FRAME_TRANSFORM_SCHEMA)
+        self._obstacles = obstacles
+        self._trails = [deque(maxlen=max(trail_length, 1)) for _ in range(n_vehicles)]
+        self._trail_length = trail_length
+        self._vehicle_diameter = max(2 * vehicle_radius, 0.3)
+
+    def log_scene(self, t: float, positions: np.ndarray, quaternions: np.ndarray, leader: np.ndarray) -> None:
+        """One scene update: obstacles with their radii, the leader, the quadrotors and their trails."""
+        assert self._scene_ch is not None and self._tf_ch is not None
+        entities = []
+        # obstacles are repeated in every update so that a seek anywhere in the log shows them
+        for k, ob in enumerate(self._obstacles, start=1):
+            c = ob["center"]
+            entities.append(
+                _entity(
+                    t,
+                    f"obstacle{k}",
+                    spheres=[
+                        _sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
+                        _sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
+                        _sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
+                    ],
+                )
+            )
+        entities.append(_entity(t, "leader", spheres=[_sphere(leader, 0.4, (1.0, 1.0, 1.0, 0.9))]))
+        for j in range(len(positions)):
+            r, g, b = PALETTE[j % len(PALETTE)]
+            self._trails[j].append(_xyz(positions[j]))
+            prims: dict[str, list] = {
+                "spheres": [_sphere(positions[j], self._vehicle_diameter, (r, g, b, 1.0))],
+                "texts": [
+                    {
+                        "pose": {
+                            "position": _xyz(positions[j] + np.array([0, 0, -0.5])),
+                            "orientation": IDENTITY_POSE["orientation"],
+                        },
+                        "billboard": True,
+                        "font_size": 14.0,
+                        "scale_invariant": True,
+                        "color": {"r": r, "g": g, "b": b, "a": 1.0},
+                        "text": f"{j + 1}",
+                    }
+                ],
+            }
+            if self._trail_length > 1:
+                prims["lines"] = [
+                    {
+                        "type": 0,
+                        "pose": IDENTITY_POSE,
+                        "thickness": 2.0,
+                        "scale_invariant": True,
+                        "points": list(self._trails[j]),
+                        "color": {"r": r, "g": g, "b": b, "a": 0.8},
+                        "colors": [],
+                        "indices": [],
+                    }
+                ]
+            entities.append(_entity(t, f"quad{j + 1}", **prims))
+            q = quaternions[j]
+            # R(Q) maps world to body; the body-to-world rotation R(Q)^T is the Hamilton quaternion (q, eta).
+            tf = {
+                "timestamp": _stamp(t),
+                "parent_frame_id": "world",
+                "child_frame_id": f"quad{j + 1}",
+                "translation": _xyz(positions[j]),
+                "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
+            }
+            self._write(self._tf_ch, t, orjson.dumps(tf))
+        self._write(self._scene_ch, t, orjson.dumps({"deletions": [], "entities": entities}))
+
+    # --- closing ------------------------------------------------------------------------------------
+    def finish(self, status: str, reason: str, t_end: float, extra: dict[str, str] | None = None) -> None:
+        """Write the final ``run`` metadata and the MCAP footer; safe to call once."""
+        if self.finished:
+            return
+        meta = {"status": status, "reason": reason, "t_end": repr(float(t_end))}
+        meta.update(extra or {})
+        self.writer.add_metadata("run", meta)
+        self.writer.finish()
+        self._fh.close()
+        self.finished = True

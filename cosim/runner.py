@@ -1,0 +1,215 @@
+"""One run: scenario -> system -> master loop -> MCAP log, with monitoring, signals and a clean finish.
+
+Every check of user input (scenario, output path, component parameters, connections) happens before
+the log file is opened, so bad input leaves no file behind. Once the log is open it is finished on every
+exit path (success, divergence, component error, SIGINT/SIGTERM, unexpected exception) with the run
+status in its ``run`` metadata and an ``/events`` message.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import quadfleet
+from quadfleet.cosim.builder import build_system, internals, resolved_scenario
+from quadfleet.cosim.master import Master
+from quadfleet.cosim.mcap_log import RunLog
+from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
+from quadfleet.scenarios.loader import dumps
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+@dataclass
+class RunResult:
+    status: str  # completed | diverged | component_error | interrupted
+    reason: str
+    t_end: float
+    steps: int
+    wall_time: float
+    log_path: Path
+    exit_code: int
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.t_end / self.wall_time if self.wall_time > 0 else float("inf")
+
+
+def software_versions() -> dict[str, str]:
+    import mcap
+    import orjson
+    import scipy
+
+    return {
+        "quadfleet": quadfleet.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "mcap": getattr(mcap, "__version__", "unknown"),
+        "orjson": orjson.__version__,
+        "python": sys.version.split()[0],
+    }
+
+
+def check_output_path(path: Path) -> Path:
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ScenarioError("--output", str(path), f"folder '{parent}' does not exist")
+    if path.is_dir():
+        raise ScenarioError("--output", str(path), "is a folder, expected a file name")
+    return path
+
+
+def step_count(duration: float, step: float) -> int:
+    n = int(round(duration / step))
+    if n < 1 or abs(n * step - duration) > 1e-9 * max(1.0, duration):
+        raise ScenarioError("duration", duration, f"must be a whole number of communication steps ({step} s)")
+    return n
+
+
+class SafetyMonitor:
+    """Stops the run when a follower is inside an obstacle's body or two followers touch."""
+
+    def __init__(self, sc: dict):
+        obs = sc["obstacles"]
+        self.centers = np.array([o["center"] for o in obs], dtype=float).reshape(-1, 3)
+        self.body = np.array([o["body_radius"] for o in obs], dtype=float)
+        self.pair_limit = 2.0 * float(sc["safety"]["vehicle_radius"])
+        n = len(sc["fleet"]["initial_position"])
+        self.iu = np.triu_indices(n, 1)
+
+    def check(self, t: float, p: np.ndarray) -> None:
+        if len(self.centers):
+            rel = p[:, None, :] - self.centers[None, :, :]
+            d = np.sqrt((rel * rel).sum(-1))
+            hit = d < self.body[None, :]
+            if hit.any():
+                j, k = map(int, np.argwhere(hit)[0])
+                raise DivergenceError(
+                    t,
+                    f"follower {j + 1} crashed into obstacle {k + 1} "
+                    f"(distance {d[j, k]:.3f} m < body radius {self.body[k]} m)",
+                )
+        if self.pair_limit > 0 and len(self.iu[0]):
+            diff = p[self.iu[0]] - p[self.iu[1]]
+            d = np.sqrt((diff * diff).sum(-1))
+            m = int(np.argmin(d))
+            if d[m] < self.pair_limit:
+                i, j = int(self.iu[0][m]) + 1, int(self.iu[1][m]) + 1
+                raise DivergenceError(
+                    t, f"followers {i} and {j} collided (distance {d[m]:.3f} m < {self.pair_limit} m)"
+                )
+
+
+class _StopFlag:
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum, frame) -> None:  # signal handler
+        self.signum = signum
+
+
+def run_scenario(
+    sc: dict,
+    output: str | Path,
+    progress: Callable[[int, int], None] | None = None,
+    handle_signals: bool = True,
+) -> RunResult:
+    """Run a validated scenario and write its MCAP log to ``output``."""
+    out = check_output_path(Path(output))
+    system = build_system(sc)
+    master = Master(system)
+    n_steps = step_count(float(sc["duration"]), system.step)
+    scenario_toml = dumps(resolved_scenario(sc, system))
+    comps = system.components
+    h = system.step
+    log_every = int(sc["log"]["every"])
+    vehicle_every = int(sc["log"]["vehicle_every"])
+    scene_every = max(1, int(round(1.0 / (float(sc["log"]["scene_rate"]) * h))))
+    monitor = SafetyMonitor(sc)
+    plant = comps["plant"]
+    leader = comps["leader"]
+
+    stop = _StopFlag()
+    previous = {}
+    if handle_signals:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                previous[sig] = signal.signal(sig, stop)
+            except ValueError:  # not in the main thread
+                pass
+
+    log = RunLog(out, scenario_toml, software_versions())
+    status, reason, code = "completed", "reached the end of the scenario", EXIT_OK
+    wall0 = time.perf_counter()
+    try:
+        for name in system.order:
+            role_internals = internals(comps[name], name) if name in ("outer", "inner") else None
+            log.add_component(comps[name], role_internals or None)
+        log.setup_scene(
+            sc["obstacles"],
+            len(sc["fleet"]["initial_position"]),
+            int(sc["log"]["trail_length"]),
+            float(sc["safety"]["vehicle_radius"]),
+        )
+        log.event(0.0, "started", f"scenario '{sc.get('name', '')}', method {sc['method']}, {n_steps} steps of {h} s")
+        master.initialize(0.0)
+        sample_at_start = {n: getattr(comps[n], "OUTPUTS_AT", "start") == "start" for n in system.order}
+        for name in system.order:
+            if not sample_at_start[name]:
+                log.log_signals(name, 0.0)
+        log.log_scene(0.0, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"])
+        monitor.check(0.0, plant.outputs["position"])
+        progress_every = max(1, n_steps // 200)
+
+        def after_step(k: int, due: list[str]) -> None:
+            for name in due:
+                ts, hs = master.last_step[name]
+                label = ts if sample_at_start[name] else ts + hs
+                idx = int(round(label / h))
+                if idx % log_every == 0:
+                    log.log_signals(name, label)
+                if idx % vehicle_every == 0 and name in ("outer", "inner"):
+                    log.log_vehicles(comps[name], label)
+            t = k * h
+            monitor.check(t, plant.outputs["position"])
+            if k % scene_every == 0:
+                log.log_scene(
+                    t, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"]
+                )
+            if progress is not None and (k % progress_every == 0 or k == n_steps):
+                progress(k, n_steps)
+
+        done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
+        if stop.signum is not None:
+            status = "interrupted"
+            reason = f"stopped by {signal.Signals(stop.signum).name} at t = {master.time:.6f} s"
+            code = EXIT_SIGNAL.get(stop.signum, EXIT_FAILED)
+        del done
+    except DivergenceError as exc:
+        status, reason, code = "diverged", str(exc), EXIT_FAILED
+    except ComponentError as exc:
+        status, reason, code = "component_error", str(exc), EXIT_FAILED
+    except BaseException as exc:
+        status, reason, code = "error", f"{type(exc).__name__}: {exc}", EXIT_FAILED
+        log.event(master.time, status, reason)
+        log.finish(status, reason, master.time)
+        master.terminate()
+        raise
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    t_end = master.time
+    wall = time.perf_counter() - wall0
+    kind = {"completed": "finished"}.get(status, status)
+    log.event(t_end, kind, reason)
+    log.finish(status, reason, t_end, {"steps": str(master.k)})
+    master.terminate()
+    return RunResult(status, reason, t_end, master.k, wall, out, code)
