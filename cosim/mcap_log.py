@@ -19,8 +19,8 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import orjson
-from mcap.writer import CompressionType, Writer
 from quadfleet.components.interface import Component, Variable
+from quadfleet.cosim.mcap_writer import FastMcapWriter
 
 NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
@@ -246,7 +246,7 @@ class RunLog:
     def __init__(self, path: str | Path, scenario_toml: str, software: dict[str, str]):
         self.path = Path(path)
         self._fh: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        self.writer = Writer(self._fh, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+        self.writer = FastMcapWriter(self._fh, chunk_size=1024 * 1024)
         self.writer.start(profile="", library="quadfleet")
         self.writer.add_metadata("scenario", {"toml": scenario_toml})
         self.writer.add_metadata("software", dict(software))

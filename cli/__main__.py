@@ -1,0 +1,5 @@
+"""``python -m quadfleet.cli`` runs the ``quadfleet`` command."""
+
+from quadfleet.cli.main import main
+
+main()

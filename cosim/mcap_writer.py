@@ -1,0 +1,224 @@
+"""A small, fast MCAP writer (chunked, zstd, fully indexed, CRCs), for the run log's hot path.
+
+The reference ``mcap.writer.Writer`` spends about 28 µs per message in Python bookkeeping (a record
+builder that seeks and packs field by field); a run logs four to five messages per communication step,
+so that alone would cost ~10 s for Simulation I. This writer packs each message record with one
+``struct`` call into a bytearray (about 1.5 µs) and writes the same file structure the specification
+defines (https://mcap.dev/spec): magic, header, schemas and channels, chunks with message indexes,
+metadata, data end, summary (schemas, channels, statistics, chunk and metadata indexes), summary
+offsets, footer. Output is deterministic (no wall-clock fields). The tests read its files back with the
+reference ``mcap`` reader, with CRC validation, and compare against the reference writer.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from typing import BinaryIO
+
+import zstandard
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_METADATA = 0x07, 0x08, 0x0B, 0x0C
+OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0D, 0x0E, 0x0F
+
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
+
+
+def _string(s: str) -> bytes:
+    b = s.encode()
+    return struct.pack("<I", len(b)) + b
+
+
+def _map_str(d: dict[str, str]) -> bytes:
+    body = b"".join(_string(k) + _string(v) for k, v in d.items())
+    return struct.pack("<I", len(body)) + body
+
+
+def _record(opcode: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", opcode, len(body)) + body
+
+
+class FastMcapWriter:
+    """Write an MCAP file: ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata``,
+    ``finish``. Schemas and channels are written before the first chunk and repeated in the summary."""
+
+    def __init__(self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 3):
+        self._out = stream
+        self._pos = 0
+        self._crc = 0
+        self._chunk_size = chunk_size
+        self._zstd = zstandard.ZstdCompressor(level=compression_level)
+        self._schemas: list[bytes] = []
+        self._channels: list[bytes] = []
+        self._chunk = bytearray()
+        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
+        self._chunk_start = 0
+        self._chunk_end = 0
+        self._chunk_indexes: list[bytes] = []
+        self._metadata_indexes: list[bytes] = []
+        self._channel_counts: dict[int, int] = {}
+        self._message_count = 0
+        self._start_time: int | None = None
+        self._end_time = 0
+        self._metadata_count = 0
+        self._chunk_count = 0
+        self._finished = False
+
+    def _write(self, data: bytes) -> None:
+        self._out.write(data)
+        self._crc = zlib.crc32(data, self._crc)
+        self._pos += len(data)
+
+    def start(self, profile: str = "", library: str = "quadfleet") -> None:
+        self._write(MAGIC)
+        self._write(_record(OP_HEADER, _string(profile) + _string(library)))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        sid = len(self._schemas) + 1
+        rec = _record(
+            OP_SCHEMA, struct.pack("<H", sid) + _string(name) + _string(encoding) + struct.pack("<I", len(data)) + data
+        )
+        self._schemas.append(rec)
+        self._write(rec)
+        return sid
+
+    def register_channel(
+        self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None
+    ) -> int:
+        cid = len(self._channels) + 1
+        rec = _record(
+            OP_CHANNEL,
+            struct.pack("<HH", cid, schema_id) + _string(topic) + _string(message_encoding) + _map_str(metadata or {}),
+        )
+        self._channels.append(rec)
+        self._channel_counts[cid] = 0
+        self._write(rec)
+        return cid
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        chunk = self._chunk
+        if not chunk:
+            self._chunk_start = log_time
+            self._chunk_end = log_time
+        elif log_time < self._chunk_start:
+            self._chunk_start = log_time
+        if log_time > self._chunk_end:
+            self._chunk_end = log_time
+        idx = self._chunk_index.get(channel_id)
+        if idx is None:
+            idx = self._chunk_index[channel_id] = []
+        idx.append((log_time, len(chunk)))
+        chunk += _MSG_HEAD.pack(OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        chunk += data
+        self._channel_counts[channel_id] += 1
+        self._message_count += 1
+        if self._start_time is None or log_time < self._start_time:
+            self._start_time = log_time
+        if log_time > self._end_time:
+            self._end_time = log_time
+        if len(chunk) >= self._chunk_size:
+            self._flush_chunk()
+
+    def _flush_chunk(self) -> None:
+        if not self._chunk:
+            return
+        raw = bytes(self._chunk)
+        comp = self._zstd.compress(raw)
+        body = (
+            struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(raw), zlib.crc32(raw))
+            + _string("zstd")
+            + struct.pack("<Q", len(comp))
+            + comp
+        )
+        chunk_offset = self._pos
+        chunk_rec = _record(OP_CHUNK, body)
+        self._write(chunk_rec)
+        index_offsets: dict[int, int] = {}
+        index_start = self._pos
+        for cid in sorted(self._chunk_index):
+            entries = self._chunk_index[cid]
+            arr = b"".join(struct.pack("<QQ", t, off) for t, off in entries)
+            index_offsets[cid] = self._pos
+            self._write(_record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, len(arr)) + arr))
+        index_length = self._pos - index_start
+        offsets = b"".join(struct.pack("<HQ", cid, off) for cid, off in index_offsets.items())
+        self._chunk_indexes.append(
+            _record(
+                OP_CHUNK_INDEX,
+                struct.pack("<QQQQ", self._chunk_start, self._chunk_end, chunk_offset, len(chunk_rec))
+                + struct.pack("<I", len(offsets))
+                + offsets
+                + struct.pack("<Q", index_length)
+                + _string("zstd")
+                + struct.pack("<QQ", len(comp), len(raw)),
+            )
+        )
+        self._chunk_count += 1
+        self._chunk = bytearray()
+        self._chunk_index = {}
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._flush_chunk()
+        offset = self._pos
+        rec = _record(OP_METADATA, _string(name) + _map_str(data))
+        self._write(rec)
+        self._metadata_count += 1
+        self._metadata_indexes.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", offset, len(rec)) + _string(name)))
+
+    def flush(self) -> None:
+        """Write the pending chunk so that a reader of the unfinished file sees everything so far."""
+        self._flush_chunk()
+        self._out.flush()
+
+    def finish(self) -> None:
+        if self._finished:
+            return
+        self._flush_chunk()
+        self._write(_record(OP_DATA_END, struct.pack("<I", self._crc)))
+        summary_start = self._pos
+        summary_parts: list[tuple[int, bytes]] = []
+        groups = [(OP_SCHEMA, self._schemas), (OP_CHANNEL, self._channels)]
+        counts = b"".join(struct.pack("<HQ", cid, n) for cid, n in self._channel_counts.items())
+        stats = _record(
+            OP_STATISTICS,
+            struct.pack(
+                "<QHIIIIQQ",
+                self._message_count,
+                len(self._schemas),
+                len(self._channels),
+                0,
+                self._metadata_count,
+                self._chunk_count,
+                self._start_time or 0,
+                self._end_time,
+            )
+            + struct.pack("<I", len(counts))
+            + counts,
+        )
+        groups += [
+            (OP_STATISTICS, [stats]),
+            (OP_CHUNK_INDEX, self._chunk_indexes),
+            (OP_METADATA_INDEX, self._metadata_indexes),
+        ]
+        summary = bytearray()
+        for opcode, records in groups:
+            if not records:
+                continue
+            start = summary_start + len(summary)
+            blob = b"".join(records)
+            summary += blob
+            summary_parts.append((opcode, struct.pack("<BQQ", opcode, start, len(blob))))
+        offsets_start = summary_start + len(summary)
+        for _opcode, body in summary_parts:
+            summary += _record(OP_SUMMARY_OFFSET, body)
+        footer_head = struct.pack("<BQ", OP_FOOTER, 20) + struct.pack(
+            "<QQ", summary_start if summary else 0, offsets_start if summary_parts else 0
+        )
+        crc = zlib.crc32(bytes(summary) + footer_head)
+        self._write(bytes(summary))
+        self._write(footer_head + struct.pack("<I", crc))
+        self._write(MAGIC)
+        self._out.flush()
+        self._finished = True
