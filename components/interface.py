@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 import numpy as np
+
 from quadfleet.errors import ScenarioError
 
 Causality = Literal["parameter", "input", "output", "local"]

@@ -10,6 +10,7 @@ import importlib
 from typing import Any
 
 import numpy as np
+
 from quadfleet.components.interface import Component
 from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.scenarios.schema import adjacency_matrix, pinning_vector
@@ -122,10 +123,17 @@ def make_plant(sc: dict) -> Component:
 
         return QuadrotorPlant("plant", plant_parameters(sc))
     from quadfleet.cosim.fmu_component import FmuComponent
+    from quadfleet.errors import ScenarioError
     from quadfleet.fmus.build import build_fmu
 
-    fmu_path = build_fmu("plant", fmi_version=2)
-    return FmuComponent("plant", fmu_path, plant_parameters(sc))
+    params = plant_parameters(sc)
+    version = 3 if backend == "fmu3" else 2
+    export = {"fmi_version": version, "n_agents": params["n_agents"], "actuation": sc["actuation"]}
+    try:  # one cached FMU per fleet size and actuation, whatever the other values
+        fmu_path = build_fmu("plant", **export)
+    except ScenarioError:  # the component's defaults do not fit this fleet size: export with the scenario's
+        fmu_path = build_fmu("plant", **export, parameters=params)
+    return FmuComponent("plant", fmu_path, params)
 
 
 def build_system(sc: dict) -> SystemDescription:

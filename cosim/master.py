@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+
 from quadfleet.cosim.system import Endpoint, SystemDescription, check_system
 from quadfleet.errors import ComponentError, DivergenceError, QuadfleetError
 

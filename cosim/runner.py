@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 import quadfleet
 from quadfleet.cosim.builder import build_system, internals, resolved_scenario
 from quadfleet.cosim.master import Master

@@ -13,6 +13,7 @@ import re
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from quadfleet.components.interface import Component
 from quadfleet.errors import ConnectionError_
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import tomllib
+
 from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.schema import METHODS, validate
 

@@ -14,13 +14,14 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
 from quadfleet.errors import ScenarioError
 
 METHODS = ("aftntsc", "ccfc", "ftc")
 ACTUATIONS = ("force", "thrust")
 SCHEMES = ("gauss-seidel", "jacobi")
 COMPONENT_ROLES = ("leader", "outer", "inner", "plant")
-BACKENDS = ("native", "fmu2")
+BACKENDS = ("native", "fmu2", "fmu3")
 
 
 def _number(field: str, v: Any, positive: bool = False, nonneg: bool = False) -> float:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from quadfleet.components.interface import Component, ParameterSpec, var
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.system import Connection, SystemDescription, check_system

@@ -6,6 +6,7 @@ import re
 
 import pytest
 import tomllib
+
 from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.loader import builtin_names, deep_merge, dumps, load_scenario, parse_value
 

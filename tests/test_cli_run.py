@@ -1,0 +1,159 @@
+"""End to end through the CLI: short runs, bad input, divergence, determinism, signals."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from mcap.reader import make_reader
+
+from quadfleet.cli.main import main
+
+
+def run_cli(*args: str) -> tuple[int, str, str]:
+    res = CliRunner().invoke(main, list(args), catch_exceptions=False)
+    return res.exit_code, res.stdout, res.stderr
+
+
+def read_log(path: Path) -> tuple[dict, dict[str, int], list[dict]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        counts: dict[str, int] = {}
+        events = []
+        for _schema, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/events":
+                events.append(json.loads(message.data))
+        summary = reader.get_summary()
+        schemas = {s.name for s in summary.schemas.values()}
+    meta["_schemas"] = schemas
+    return meta, counts, events
+
+
+@pytest.mark.parametrize("method", ["aftntsc", "ccfc", "ftc"])
+def test_short_run_writes_readable_log(tmp_path, method):
+    out = tmp_path / "run.mcap"
+    code, stdout, _ = run_cli("run", "--quiet", "--set", "duration=0.5", "--set", f"method={method}", "-o", str(out))
+    assert code == 0, stdout
+    assert "completed" in stdout and "real-time factor" in stdout
+    meta, counts, events = read_log(out)
+    assert meta["run"]["status"] == "completed"
+    assert "method = " + json.dumps(method) in meta["scenario"]["toml"]
+    assert meta["software"]["quadfleet"]
+    # every exchanged signal at every communication step (500 steps; the plant also at t = 0)
+    assert counts["/signals/plant"] == 501
+    assert counts["/signals/leader"] == 501
+    assert counts["/signals/outer"] == 500
+    assert counts["/signals/inner"] == 500
+    assert counts["/vehicles/1/outer"] == 50 and counts["/vehicles/6/inner"] == 50
+    assert counts["/scene"] == 11 and counts["/tf"] == 66
+    assert {"foxglove.SceneUpdate", "foxglove.FrameTransform"} <= meta["_schemas"]
+    assert [e["kind"] for e in events] == ["started", "finished"]
+
+
+def test_two_second_paper_sim1(tmp_path):
+    out = tmp_path / "sim1.mcap"
+    code, stdout, _ = run_cli("run", "paper-sim1", "--quiet", "--set", "duration=2", "-o", str(out))
+    assert code == 0, stdout
+    meta, counts, _ = read_log(out)
+    assert meta["run"]["status"] == "completed"
+    assert float(meta["run"]["t_end"]) == pytest.approx(2.0)
+    assert counts["/signals/plant"] == 2001
+
+
+def test_same_scenario_same_bytes(tmp_path):
+    digests = []
+    for k in range(2):
+        out = tmp_path / f"r{k}.mcap"
+        code, _, _ = run_cli("run", "--quiet", "--set", "duration=0.3", "-o", str(out))
+        assert code == 0
+        digests.append(hashlib.sha256(out.read_bytes()).hexdigest())
+    assert digests[0] == digests[1]
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--set", "fleet.mass=[1.0, 1.0, -1.0, 1.0, 1.0, 1.0]"], "fleet.mass"),
+        (["--set", "timing.step=0"], "timing.step"),
+        (["--set", "bogus.key=1"], "bogus.key"),
+        (["--set", "outer.k1=fast"], "outer.k1"),
+        (["--set", "outer.no_such_gain=1"], "outer.no_such_gain"),
+        (["--set", "graph.pinned=[]"], "graph.pinned"),
+        (["--set", "duration=0.0015"], "duration"),
+    ],
+)
+def test_bad_input_exit_2_no_file(tmp_path, args, needle):
+    out = tmp_path / "bad.mcap"
+    code, _, stderr = run_cli("run", "--quiet", *args, "-o", str(out))
+    assert code == 2
+    assert needle in stderr and stderr.startswith("error: ")
+    assert len(stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_malformed_file_and_missing_folder(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("duration = = 1\n")
+    code, _, stderr = run_cli("run", str(bad), "-o", str(tmp_path / "x.mcap"))
+    assert code == 2 and "malformed TOML" in stderr
+    code, _, stderr = run_cli("run", "--set", "duration=0.1", "-o", str(tmp_path / "nope" / "x.mcap"))
+    assert code == 2 and "--output" in stderr and "does not exist" in stderr
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_quaternion_drift_stops_with_finished_log(tmp_path):
+    out = tmp_path / "drift.mcap"
+    code, _, stderr = run_cli(
+        "run", "--quiet", "--set", "duration=0.5", "--set", "safety.quaternion_drift_tolerance=1e-300", "-o", str(out)
+    )
+    assert code == 1
+    assert "diverged" in stderr and "quaternion" in stderr
+    meta, _, events = read_log(out)
+    assert meta["run"]["status"] == "diverged" and "quaternion" in meta["run"]["reason"]
+    assert events[-1]["kind"] == "diverged"
+
+
+def test_crash_into_obstacle_stops(tmp_path):
+    out = tmp_path / "crash.mcap"
+    pos = (
+        "[[0.004079005, 50.0, 10.0], [0.45, 5.2, 2.8], [1.0, 8.5, 8.5], "
+        "[0.25, 4.5, 6.5], [0.85, 13.5, 10.5], [0.75, 1.5, -1.5]]"
+    )
+    code, _, stderr = run_cli(
+        "run", "--quiet", "--set", "duration=0.2", "--set", f"fleet.initial_position={pos}", "-o", str(out)
+    )
+    assert code == 1 and "crashed into obstacle 1" in stderr
+    meta, _, _ = read_log(out)
+    assert meta["run"]["status"] == "diverged"
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_leaves_finished_log(tmp_path, sig, code):
+    out = tmp_path / "sig.mcap"
+    env = dict(os.environ)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "quadfleet.cli", "run", "--quiet", "--set", "duration=60", "-o", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    deadline = time.time() + 60
+    while time.time() < deadline and (not out.exists() or out.stat().st_size < 200_000):
+        time.sleep(0.1)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    meta, counts, events = read_log(out)
+    assert meta["run"]["status"] == "interrupted"
+    assert events[-1]["kind"] == "interrupted"
+    assert counts["/signals/plant"] > 10
