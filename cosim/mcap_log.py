@@ -19,6 +19,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import orjson
+
 from quadfleet.components.interface import Component, Variable
 from quadfleet.cosim.mcap_writer import FastMcapWriter
 
