@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 
 

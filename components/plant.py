@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.errors import DivergenceError, ScenarioError
 

@@ -1,0 +1,128 @@
+"""CCFC baseline (spec §5.1): second-order consensus formation control and a quaternion PD attitude loop.
+
+Outer loop (the paper's [38], as a 3-D formation law on the local errors of spec §2.1)::
+
+    e_v_dot_des = -gamma0 e_p - gamma1 e_v
+    U_j = (m_j/d_bar_j)[d_bar_j g e3 - b_j v0_dot - e_v_dot_des] - m_j a_av,j
+
+with the shared APF avoidance ``a_av`` (:meth:`OuterSetup.avoidance`, the A part of spec §2.3 R-a).
+Inner loop::
+
+    Gamma = I[-k_q q~ - k_w w~ + R(Q~) w_d_dot - w~ x R(Q~) w_d] + w x I w,   w~ = w - R(Q~) w_d
+
+The printed PD (``w_d = 0``) is the first two terms plus the gyroscopic cancellation. The two
+desired-rate terms are the feed-forward (:func:`attitude_tracking_terms`) that makes the error dynamics
+exactly ``w~_dot = -k_q q~ - k_w w~`` for a time-varying ``Q_d`` (Mode C); they vanish in Mode D.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from quadfleet.components import formation
+from quadfleet.components.attitude_command import (
+    attitude_tracking_terms,
+    inner_parameter_specs,
+    inner_variables,
+    rigid_body_torque,
+    validate_inertia,
+)
+from quadfleet.components.interface import Component, ParameterSpec, Variable
+from quadfleet.components.outer_common import (
+    CommandOutput,
+    OuterSetup,
+    outer_parameter_specs,
+    outer_variables,
+    validate_outer_parameters,
+)
+
+
+def ccfc_error_acceleration(e_p: np.ndarray, e_v: np.ndarray, gamma0: float, gamma1: float) -> np.ndarray:
+    """Desired velocity-error derivative of the consensus law: ``-gamma0 e_p - gamma1 e_v`` (spec §5.1)."""
+    return -gamma0 * e_p - gamma1 * e_v
+
+
+def pd_attitude_acceleration(q_err: np.ndarray, w_err: np.ndarray, k_q: float, k_w: float) -> np.ndarray:
+    """Quaternion PD ``-k_q q~ - k_w w~`` (spec §5.1); ``q~`` is the vector part of the error quaternion."""
+    return -k_q * q_err - k_w * w_err
+
+
+class OuterCcfc(Component):
+    """CCFC formation outer loop (spec §5.1): consensus PD on the local errors plus APF avoidance.
+
+    Parameters: the shared outer set (:func:`outer_parameter_specs`) and ``gamma0 = 15`` (1/s^2),
+    ``gamma1 = 15`` (1/s). Outputs: the shared command ports plus ``avoidance`` (a_av, m/s^2) and
+    ``branch`` (0 nominal, 2 Mode C command limited).
+    """
+
+    KIND = "outer"
+    PARAMETERS = outer_parameter_specs() + (
+        ParameterSpec("gamma0", 15.0, "1/s2", "consensus position gain", minimum=0.0, exclusive_minimum=True),
+        ParameterSpec("gamma1", 15.0, "1/s", "consensus velocity gain", minimum=0.0, exclusive_minimum=True),
+    )
+    STATE = ("_command",)
+
+    def _validate_parameters(self) -> None:
+        validate_outer_parameters(self.name, self.params)
+
+    def _declare(self) -> list[Variable]:
+        self._setup = OuterSetup(self.params)
+        self._command = CommandOutput(self.params)
+        return outer_variables(self.params["n_agents"])
+
+    def _thrust_vector(self) -> np.ndarray:
+        s, i = self._setup, self.inputs
+        p, v = i["position"], i["velocity"]
+        e_p, e_v = formation.local_errors(
+            p, v, s.adjacency, s.pinning, s.offsets, i["leader_position"], i["leader_velocity"]
+        )
+        a_av, _ = s.avoidance(p, v)
+        self.outputs["avoidance"][...] = a_av
+        des = ccfc_error_acceleration(e_p, e_v, self.params["gamma0"], self.params["gamma1"])
+        return s.consensus_thrust_vector(des, i["leader_acceleration"], a_av)
+
+    def _initialize(self, t0: float) -> None:
+        limited = self._command.initialize(self._thrust_vector(), self.inputs["quaternion"], self.outputs)
+        self.outputs["branch"][...] = np.where(limited, 2, 0)
+
+    def _step(self, t: float, h: float) -> None:
+        limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
+        self.outputs["branch"][...] = np.where(limited, 2, 0)
+
+
+class InnerPd(Component):
+    """Quaternion PD attitude loop of the CCFC baseline (spec §5.1) with desired-rate feed-forward.
+
+    Parameters: ``n_agents``, ``inertia`` (N, 3), ``k_q = 128`` (1/s^2), ``k_omega = 14.4`` (1/s)
+    (``k_q = 2 w_a^2``, ``k_omega = 2 zeta w_a``, ``w_a = 8`` rad/s, ``zeta = 0.9``).
+    Outputs: ``torque`` (N m), ``attitude_error`` (Q~), ``branch`` (always 0).
+    """
+
+    KIND = "inner"
+    PARAMETERS = inner_parameter_specs() + (
+        ParameterSpec("k_q", 128.0, "1/s2", "attitude gain", minimum=0.0, exclusive_minimum=True),
+        ParameterSpec("k_omega", 14.4, "1/s", "rate gain", minimum=0.0, exclusive_minimum=True),
+    )
+    STATE = ()
+
+    def _validate_parameters(self) -> None:
+        validate_inertia(self.name, self.params)
+
+    def _declare(self) -> list[Variable]:
+        return inner_variables(self.params["n_agents"])
+
+    def _control(self) -> None:
+        i = self.inputs
+        w = i["angular_velocity"]
+        Qe, we, ff = attitude_tracking_terms(
+            i["attitude_desired"], i["quaternion"], w, i["rate_desired"], i["rate_desired_dot"]
+        )
+        acc = pd_attitude_acceleration(Qe[:, :3], we, self.params["k_q"], self.params["k_omega"]) + ff
+        self.outputs["torque"][...] = rigid_body_torque(self.params["inertia"], w, acc)
+        self.outputs["attitude_error"][...] = Qe
+
+    def _initialize(self, t0: float) -> None:
+        self._control()
+
+    def _step(self, t: float, h: float) -> None:
+        self._control()

@@ -1,0 +1,160 @@
+"""FTC baseline of Table 1 (spec §5.2): nonsingular terminal sliding mode and a homogeneous attitude loop.
+
+The paper never defines its "FTC"; spec §5.2 proposes the classical NTSM of Feng, Yu & Man (2002) per
+axis on the local errors of spec §2.1, with a constant switching gain and no adaptation::
+
+    s_j         = e_p + (1/beta_f) sig(e_v)^gamma_f                          (1 < gamma_f < 2)
+    e_v_dot_des = -(beta_f/gamma_f) sig(e_v)^(2 - gamma_f) - K_f sgn(s)
+    U_j         = (m_j/d_bar_j)[d_bar_j g e3 - b_j v0_dot - e_v_dot_des] - m_j a_av,j
+
+so that ``s_dot = (gamma_f/beta_f)|e_v|^(gamma_f - 1)(-K_f sgn s + r)``: nonsingular because
+``gamma_f - 1 > 0``; on ``s = 0``, ``e_p_dot = -sig(beta_f e_p)^(1/gamma_f)`` reaches 0 in finite time
+``gamma_f/(gamma_f - 1) |e_p|^(1 - 1/gamma_f) / beta_f^(1/gamma_f)``. The attitude loop is the
+homogeneous finite-time law (same bandwidth as the CCFC PD)::
+
+    Gamma = I[-k_qf sig(q~)^alpha1 - k_wf sig(w~)^alpha2 + ff] + w x I w,   alpha1 = alpha2/(2 - alpha2)
+
+with the desired-rate feed-forward ``ff`` of :func:`attitude_tracking_terms` (0 in Mode D).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from quadfleet.components import formation
+from quadfleet.components.attitude_command import (
+    attitude_tracking_terms,
+    inner_parameter_specs,
+    inner_variables,
+    rigid_body_torque,
+    validate_inertia,
+)
+from quadfleet.components.interface import Component, ParameterSpec, Variable, var
+from quadfleet.components.outer_common import (
+    CommandOutput,
+    OuterSetup,
+    outer_parameter_specs,
+    outer_variables,
+    validate_outer_parameters,
+)
+from quadfleet.errors import ScenarioError
+
+
+def sig(x: np.ndarray, a: float) -> np.ndarray:
+    """``sig(x)^a = sgn(x)|x|^a`` element-wise (spec legend); 0 at 0."""
+    return np.copysign(np.abs(x) ** a, x)
+
+
+def ntsm_surface(e_p: np.ndarray, e_v: np.ndarray, beta: float, gamma: float) -> np.ndarray:
+    """NTSM sliding variable ``s = e_p + (1/beta) sig(e_v)^gamma`` (spec §5.2)."""
+    return e_p + sig(e_v, gamma) / beta
+
+
+def ntsm_error_acceleration(s: np.ndarray, e_v: np.ndarray, beta: float, gamma: float, k_switch: float) -> np.ndarray:
+    """``e_v_dot_des = -(beta/gamma) sig(e_v)^(2 - gamma) - K sgn(s)`` (spec §5.2)."""
+    return -(beta / gamma) * sig(e_v, 2.0 - gamma) - k_switch * np.sign(s)
+
+
+def homogeneous_attitude_acceleration(
+    q_err: np.ndarray, w_err: np.ndarray, k_q: float, k_w: float, alpha2: float
+) -> np.ndarray:
+    """``-k_q sig(q~)^alpha1 - k_w sig(w~)^alpha2``, ``alpha1 = alpha2/(2 - alpha2)`` (spec §5.2)."""
+    alpha1 = alpha2 / (2.0 - alpha2)
+    return -k_q * sig(q_err, alpha1) - k_w * sig(w_err, alpha2)
+
+
+class OuterFtc(Component):
+    """NTSM finite-time formation outer loop (spec §5.2) with the shared APF avoidance.
+
+    Parameters: the shared outer set and ``beta_f = 2`` (surface gain), ``gamma_f = 5/3`` (exponent,
+    in (1, 2)), ``k_f = 5`` (m/s^2, switching gain). Outputs: the shared command ports plus ``avoidance``,
+    ``branch`` and ``sliding`` (N, 3) = s.
+    """
+
+    KIND = "outer"
+    PARAMETERS = outer_parameter_specs() + (
+        ParameterSpec("beta_f", 2.0, "1", "NTSM surface gain beta_f", minimum=0.0, exclusive_minimum=True),
+        ParameterSpec(
+            "gamma_f",
+            5.0 / 3.0,
+            "1",
+            "NTSM exponent gamma_f, 1 < gamma_f < 2",
+            minimum=1.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec("k_f", 5.0, "m/s2", "switching gain K_f", minimum=0.0),
+    )
+    STATE = ("_command",)
+
+    def _validate_parameters(self) -> None:
+        validate_outer_parameters(self.name, self.params)
+        if self.params["gamma_f"] >= 2.0:
+            raise ScenarioError(f"{self.name}.gamma_f", self.params["gamma_f"], "must be < 2 (1 < gamma_f < 2)")
+
+    def _declare(self) -> list[Variable]:
+        self._setup = OuterSetup(self.params)
+        self._command = CommandOutput(self.params)
+        n = self.params["n_agents"]
+        return outer_variables(n) + [var("sliding", "output", (n, 3), "m", "NTSM sliding variable s_j")]
+
+    def _thrust_vector(self) -> np.ndarray:
+        s, i, par = self._setup, self.inputs, self.params
+        p, v = i["position"], i["velocity"]
+        e_p, e_v = formation.local_errors(
+            p, v, s.adjacency, s.pinning, s.offsets, i["leader_position"], i["leader_velocity"]
+        )
+        a_av, _ = s.avoidance(p, v)
+        surf = ntsm_surface(e_p, e_v, par["beta_f"], par["gamma_f"])
+        self.outputs["avoidance"][...] = a_av
+        self.outputs["sliding"][...] = surf
+        des = ntsm_error_acceleration(surf, e_v, par["beta_f"], par["gamma_f"], par["k_f"])
+        return s.consensus_thrust_vector(des, i["leader_acceleration"], a_av)
+
+    def _initialize(self, t0: float) -> None:
+        limited = self._command.initialize(self._thrust_vector(), self.inputs["quaternion"], self.outputs)
+        self.outputs["branch"][...] = np.where(limited, 2, 0)
+
+    def _step(self, t: float, h: float) -> None:
+        limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
+        self.outputs["branch"][...] = np.where(limited, 2, 0)
+
+
+class InnerFtc(Component):
+    """Homogeneous finite-time attitude loop of the FTC baseline (spec §5.2).
+
+    Parameters: ``n_agents``, ``inertia`` (N, 3), ``k_qf = 128``, ``k_omegaf = 14.4``, ``alpha2 = 0.6``
+    (in (0, 1); ``alpha1 = alpha2/(2 - alpha2)`` derived). Outputs: ``torque``, ``attitude_error``,
+    ``branch`` (always 0).
+    """
+
+    KIND = "inner"
+    PARAMETERS = inner_parameter_specs() + (
+        ParameterSpec("k_qf", 128.0, "1/s2", "attitude gain", minimum=0.0, exclusive_minimum=True),
+        ParameterSpec("k_omegaf", 14.4, "1/s", "rate gain", minimum=0.0, exclusive_minimum=True),
+        ParameterSpec("alpha2", 0.6, "1", "rate exponent, 0 < alpha2 < 1", minimum=0.0, exclusive_minimum=True),
+    )
+    STATE = ()
+
+    def _validate_parameters(self) -> None:
+        validate_inertia(self.name, self.params)
+        if self.params["alpha2"] >= 1.0:
+            raise ScenarioError(f"{self.name}.alpha2", self.params["alpha2"], "must be < 1 (0 < alpha2 < 1)")
+
+    def _declare(self) -> list[Variable]:
+        return inner_variables(self.params["n_agents"])
+
+    def _control(self) -> None:
+        i, par = self.inputs, self.params
+        w = i["angular_velocity"]
+        Qe, we, ff = attitude_tracking_terms(
+            i["attitude_desired"], i["quaternion"], w, i["rate_desired"], i["rate_desired_dot"]
+        )
+        acc = homogeneous_attitude_acceleration(Qe[:, :3], we, par["k_qf"], par["k_omegaf"], par["alpha2"])
+        self.outputs["torque"][...] = rigid_body_torque(par["inertia"], w, acc + ff)
+        self.outputs["attitude_error"][...] = Qe
+
+    def _initialize(self, t0: float) -> None:
+        self._control()
+
+    def _step(self, t: float, h: float) -> None:
+        self._control()

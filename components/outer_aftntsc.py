@@ -1,0 +1,414 @@
+"""AFTNTSC outer loop (formation / position control, paper eq. 8–29; spec §2, §4.2 profile ``paper-D``).
+
+Per follower j, with the local errors of the consensus graph (spec §2.1, ``formation.local_errors``):
+
+    s0   = e_v + k1 e_p‖e_p‖ + k2 g_ν(e_p)                       fixed-time surface core      (§2.2)
+    β1   = [k1 J1(e_p) + k2 Jg(e_p)] e_v                           its rate along e_p           (§2.2)
+    A, Ȧ = velocity-level APF (obstacles, repulsion, attraction)   safety term, exact rate      (§2.3 R-a)
+    ẏ    = s0 − A,   ρ = ẏ + ι1 φ(y)                               dynamic variable, surface    (§2.4, §2.5)
+    U    = (m/d̄)[ d̄ g e3 − b v̇0 + β1 − Ȧ + ι1 φ'(y) ⊙ ẏ + reaching_term(ρ, n) ]            (§2.7)
+
+so that, with the plant m v̇ = m g e3 − U + d_F, ρ̇ = −reaching_term(ρ, n) + r_or (§2.6), where the lumped
+unknown r_or = d̄ d_F/m − Σ a_ji v̇_i (neighbours' accelerations are not communicated) is dominated by the
+adaptive gain n(t) of the dual-layer law (§2.8): τ dF̄/dt = n sgn(ρ) − F̄, χ = n − ‖F̄‖/β − μ.
+
+Options: ``lump_gravity`` (the printed variant: d̄ g e3 is left out of U and must be absorbed by n),
+``singular_mode = "strip"`` (exact φ with the paper's per-axis switching in the singular strip
+|y_k| < ε_Ω, spec §2.7 option S) instead of the regularised φ, ``y_initial = "on_manifold"`` (y(0) with
+ρ(0) = 0), ``actuation = "thrust"`` (U shaped into thrust and attitude commands by
+``attitude_command.AttitudeCommandShaper``, with conditional integration: y, n, σ frozen while a shaping
+limit is active, spec §2.10).
+
+Information pattern: follower j uses its own state, its graph neighbours' positions and velocities
+(through the local errors), the leader's p0, v0, v̇0 if pinned, the obstacles, and — only for the
+default all-pairs repulsion (``repulsion_pairs = "all"``, sensing-based, spec §2.3) — the positions and
+velocities of every vehicle inside its repulsion band.
+
+Timing (sample and hold, spec §7): ``do_step(t, h)`` samples the inputs at t, writes the command held over
+[t, t + h) together with the internals it was computed from (ρ, y, ẏ, n, σ, F̄, A at t), and then
+advances y, n, σ, F̄ to t + h by forward Euler (the gains with the overshoot-free step of §2.8). Under the
+Gauss–Seidel order outer → inner → plant this has no exchange delay. ``exit_initialization_mode`` writes
+the same outputs for t0 without advancing the states.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from quadfleet.components import formation, sliding
+from quadfleet.components.interface import Component, ParameterSpec, Variable, var
+from quadfleet.components.outer_common import (
+    CommandOutput,
+    OuterSetup,
+    outer_parameter_specs,
+    outer_variables,
+    validate_outer_parameters,
+)
+from quadfleet.errors import ComponentError, ScenarioError
+
+# --- AFTNTSC-specific gains (spec §4.2, profile paper-D) ------------------------------------------------
+AFTNTSC_OUTER_PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec("k1", 0.05, "1/(m s)", "surface gain of e_p‖e_p‖ (§2.2, §4.2)", minimum=0.0),
+    ParameterSpec("k2", 1.0, "m^0.5/s", "surface gain of g_ν(e_p) (§2.2, §4.2)", minimum=0.0),
+    ParameterSpec("lam1", 0.01, "s/m2", "reaching-law cubic gain Λ1 (§2.6, §4.2)", minimum=0.0),
+    ParameterSpec("lam2", 0.85, "m^0.5/s^1.5", "reaching-law gain Λ2 (§2.6, eq. 27)", minimum=0.0),
+    ParameterSpec(
+        "iota1", 10.0, "m/s", "y-surface gain ι1 (eq. 8; φ is dimensionless)", minimum=0.0, exclusive_minimum=True
+    ),
+    ParameterSpec("nu_e", 0.01, "m", "g_ν patch radius ν_e (§2.2)", minimum=0.0, exclusive_minimum=True),
+    ParameterSpec(
+        "nu0",
+        0.01,
+        "m/s",
+        "θ patch radius ν0 of the reaching law (§2.6)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParameterSpec(
+        "eps_y",
+        0.05,
+        "m",
+        "φ regularisation half-width ε_y (§2.4, regularised mode)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParameterSpec("beta", 0.99, "1", "adaptation safety factor β_or (eq. 20)", minimum=0.0, exclusive_minimum=True),
+    ParameterSpec("mu", 1.5, "m/s2", "adaptation margin μ_or, also n(0) (§2.8, §4.2)", minimum=0.0),
+    ParameterSpec("sigma0", 0.5, "1", "first-layer constant σ0 (eq. 21)", minimum=0.0),
+    ParameterSpec("gamma", 800.0, "1", "second-layer gain γ (eq. 22)", minimum=0.0),
+    ParameterSpec("chi0", 0.01, "m/s2", "second-layer dead-band χ0 (§2.8)", minimum=0.0),
+    ParameterSpec(
+        "tau",
+        0.02,
+        "s",
+        "equivalent-control filter time constant τ1 (§2.8)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParameterSpec("n_max", 20.0, "m/s2", "projection cap of the adaptive gain n (§2.8)", minimum=0.0),
+    ParameterSpec("sigma_max", 1000.0, "1", "projection cap of σ (§2.8)", minimum=0.0),
+    ParameterSpec(
+        "y_initial",
+        "zero",
+        "",
+        "y(0): 0, or on the manifold ρ(0) = 0 (§2.8)",
+        kind="str",
+        choices=("zero", "on_manifold"),
+    ),
+    ParameterSpec(
+        "singular_mode",
+        "regularised",
+        "",
+        "regularised φ (§2.4) or the singular strip option S (§2.7)",
+        kind="str",
+        choices=("regularised", "strip"),
+    ),
+    ParameterSpec(
+        "strip_epsilon",
+        0.01,
+        "m",
+        "singular strip half-width ε_Ω (strip mode, §2.7)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParameterSpec("strip_nu", 0.1, "m/s", "on-manifold band ν_s inside the strip (strip mode, §2.7)", minimum=0.0),
+    ParameterSpec("lump_gravity", False, "", "literal variant: gravity not compensated, left to n (§2.7)", kind="bool"),
+    ParameterSpec(
+        "attraction_weight",
+        [0.0, 0.0, 0.0],
+        "1",
+        "connectivity-barrier attraction weight f3 per axis (§4.3 item 6; 0 = off)",
+        kind="array",
+        shape=(3,),
+        minimum=0.0,
+    ),
+    ParameterSpec(
+        "attraction_inner_radius",
+        13.0,
+        "m",
+        "connectivity barrier: zero below this distance (§4.3 item 6)",
+        minimum=0.0,
+    ),
+    ParameterSpec(
+        "attraction_outer_radius",
+        18.0,
+        "m",
+        "connectivity barrier: communication radius (§4.3 item 6)",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+)
+
+
+# --- pure math -------------------------------------------------------------------------------------------
+def connectivity_barrier(d: np.ndarray, r: float, R: float, clamp: float) -> tuple[np.ndarray, np.ndarray]:
+    """B̃(d; r, R) = 4(R² − r²)(d² − r²)/(R² − d²)³ on (r, R), 0 for d ≤ r, and dB̃/dd (spec §4.3 item 6).
+
+    dB̃/dd = 8 d (R² − r²)(R² + 2d² − 3r²)/(R² − d²)⁴. B̃ is infinite at the communication radius R, so it
+    is evaluated at d_eff = min(d, R − clamp (R − r)) and kept active beyond (the mirror image of the
+    obstacle-barrier guard of §1.5); dB̃/dd = 0 where the clamp is active. ``clamp`` must be in (0, 1).
+    """
+    d = np.asarray(d, dtype=float)
+    ceiling = R - clamp * (R - r)
+    clamped = d > ceiling
+    de = np.minimum(d, ceiling)
+    active = de > r
+    K = R * R - r * r
+    d2 = de * de
+    w = R * R - d2
+    B = np.where(active, 4.0 * K * (d2 - r * r) / (w * w * w), 0.0)
+    dB = np.where(active & ~clamped, 8.0 * de * K * (R * R + 2.0 * d2 - 3.0 * r * r) / (w * w * w * w), 0.0)
+    return B, dB
+
+
+def attraction_apf(
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    adjacency: np.ndarray,
+    inner: float,
+    outer: float,
+    weight: np.ndarray,
+    clamp: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Attraction part of A_j and Ȧ_j: −Σ_i a_ji f3 ⊙ B̃(m_ji)(p_j − p_i) and its time derivative (§2.3).
+
+    Neighbours only (a_ji), Jacobian of B̃(d) r is B̃ I + (B̃'/d) r rᵀ. Shapes (N, 3) -> (N, 3), (N, 3).
+    """
+    rel_p = positions[:, None, :] - positions[None, :, :]
+    rel_v = velocities[:, None, :] - velocities[None, :, :]
+    d = np.sqrt(np.sum(rel_p * rel_p, axis=-1))
+    if not np.any((d > inner) & (adjacency > 0.0)):  # no neighbour pair in the band: exactly zero
+        z = np.zeros_like(positions)
+        return z, z.copy()
+    B, dB = connectivity_barrier(d, inner, outer, clamp)
+    B = B * adjacency
+    dB = dB * adjacency
+    radial = np.sum(rel_p * rel_v, axis=-1)
+    safe_d = np.where(d > 0.0, d, 1.0)
+    term = B[..., None] * rel_p
+    term_dot = B[..., None] * rel_v + (dB / safe_d * radial)[..., None] * rel_p
+    return -weight * term.sum(axis=1), -weight * term_dot.sum(axis=1)
+
+
+def strip_control_terms(
+    y: np.ndarray,
+    y_dot: np.ndarray,
+    rho: np.ndarray,
+    dphi: np.ndarray,
+    reach: np.ndarray,
+    gain: np.ndarray,
+    iota1: float,
+    strip_epsilon: float,
+    strip_nu: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-axis singular-strip switching of spec §2.7 option (S); returns (singular, reach, in_strip, off).
+
+    ``singular`` replaces ι1 φ'(y) ⊙ ẏ and ``reach`` the reaching term in the bracket of U:
+    in Ω_k = {|y_k| < ε_Ω} off the manifold (|ρ_k| > ν_s, mask ``off``): singular 0, reach −n sgn(ẏ_k)
+    (so that ÿ_k = n sgn(ẏ_k) + r_k: |ẏ_k| does not decrease and the strip is crossed); in Ω_k on the
+    manifold: singular −ι1² φ(y_k)φ'(y_k) (its bounded on-manifold value), nominal reach; elsewhere the
+    nominal terms with the exact φ. ``dphi`` is the exact φ' (its inf at y = 0 is never used).
+    """
+    in_strip = np.abs(y) < strip_epsilon
+    off = in_strip & (np.abs(rho) > strip_nu)
+    nominal = iota1 * np.where(in_strip, 0.0, dphi) * y_dot
+    if in_strip.any():
+        on_value = np.where(off, 0.0, (-iota1 * iota1) * sliding.phi_times_dphi(y))
+        singular = np.where(in_strip, on_value, nominal)
+        reach = np.where(off, -gain[:, None] * np.sign(y_dot), reach)
+    else:
+        singular = nominal
+    return singular, reach, in_strip, off
+
+
+class OuterAftntsc(Component):
+    """The AFTNTSC formation controller for N followers (spec §2), sample-and-hold at the step h.
+
+    Parameters: the shared outer-loop set (``outer_common.outer_parameter_specs``) plus
+    :data:`AFTNTSC_OUTER_PARAMETERS`. Inputs: ``position``, ``velocity`` (N,3), ``quaternion`` (N,4),
+    ``leader_position``, ``leader_velocity``, ``leader_acceleration`` (3,). Outputs: the shared command
+    ports (``outer_common.CommandOutput``) and the internals ``rho``, ``y``, ``y_dot``, ``n_gain``,
+    ``sigma``, ``switch_filtered`` (F̄), ``avoidance`` (A), ``branch`` (0 nominal, 1 singular strip,
+    2 limited), all at the sample time t of the command.
+    """
+
+    KIND = "outer"
+    PARAMETERS = outer_parameter_specs() + AFTNTSC_OUTER_PARAMETERS
+    STATE = ("y", "n_gain", "sigma", "f_bar", "_command")
+
+    # --- instantiation ------------------------------------------------------------------------------
+    def _validate_parameters(self) -> None:
+        validate_outer_parameters(self.name, self.params)
+        P = self.params
+        pre = f"{self.name}."
+        if P["mu"] > P["n_max"]:
+            raise ScenarioError(f"{pre}mu", P["mu"], f"n(0) = mu must not exceed n_max = {P['n_max']}")
+        if P["attraction_outer_radius"] <= P["attraction_inner_radius"]:
+            raise ScenarioError(
+                f"{pre}attraction_outer_radius",
+                P["attraction_outer_radius"],
+                f"must exceed attraction_inner_radius = {P['attraction_inner_radius']}",
+            )
+        if np.any(P["attraction_weight"] > 0.0) and not P["barrier_clamp"] > 0.0:
+            raise ScenarioError(
+                f"{pre}barrier_clamp",
+                P["barrier_clamp"],
+                "the connectivity barrier (attraction_weight > 0) needs barrier_clamp > 0 (it is infinite "
+                "at attraction_outer_radius)",
+            )
+
+    def _declare(self) -> list[Variable]:
+        P = self.params
+        n = P["n_agents"]
+        self._setup = OuterSetup(P)
+        self._command = CommandOutput(P)
+        shared = [v for v in outer_variables(n) if v.name not in ("avoidance", "branch")]
+        return shared + [
+            var("rho", "output", (n, 3), "m/s", "sliding variable rho = y_dot + iota1 phi(y) (eq. 8, §2.5)"),
+            var("y", "output", (n, 3), "m", "dynamic variable y (eq. 11, §2.4)"),
+            var("y_dot", "output", (n, 3), "m/s", "y_dot = s0 - A (eq. 11)"),
+            var("n_gain", "output", (n,), "m/s2", "adaptive switching gain n (§2.8)", start=P["mu"]),
+            var("sigma", "output", (n,), "1", "second-layer adaptive gain sigma (§2.8)"),
+            var("switch_filtered", "output", (n, 3), "m/s2", "filtered switching term F_bar (§2.8)"),
+            var("avoidance", "output", (n, 3), "m/s", "velocity-level safety term A (§2.3 R-a)"),
+            var(
+                "branch",
+                "output",
+                (n,),
+                "1",
+                "0 nominal, 1 singular strip, 2 command limited",
+                0,
+                dtype="int64",
+            ),
+        ]
+
+    # --- lifecycle ----------------------------------------------------------------------------------
+    def _initialize(self, t0: float) -> None:
+        P = self.params
+        s = self._setup
+        n = s.n
+        self._known = np.zeros((n, 3))  # d_bar g e3 (0 with lump_gravity); - b v0_dot added per step
+        if not P["lump_gravity"]:
+            self._known[:, 2] = s.d_bar * s.gravity
+        self._pin_col = s.pinning[:, None].copy()
+        self._m_over_d = (s.mass / s.d_bar)[:, None]
+        self._attract = bool(np.any(P["attraction_weight"] > 0.0))
+        self._strip = P["singular_mode"] == "strip"
+        self._phi_eps = 0.0 if self._strip else P["eps_y"]
+        self.n_gain = np.full(n, float(P["mu"]))
+        self.sigma = np.zeros(n)
+        self.f_bar = np.zeros((n, 3))
+        self.y = np.zeros((n, 3))
+        if P["y_initial"] == "on_manifold":
+            self.y = sliding.phi_inverse(-self.surface_terms()[0] / P["iota1"], self._phi_eps)
+        U = self.evaluate()
+        limited = self._command.initialize(U, self.inputs["quaternion"], self.outputs)
+        self._write_branch(limited)
+
+    def _step(self, t: float, h: float) -> None:
+        if h > self.params["tau"]:
+            raise ComponentError(
+                self.name, t, f"step h = {h} s exceeds the filter time constant tau = {self.params['tau']} s"
+            )
+        U = self.evaluate()
+        limited = self._command.step(U, self.inputs["quaternion"], h, self.outputs)
+        self._advance(h, limited if self._write_branch(limited) else None)
+
+    # --- the law ------------------------------------------------------------------------------------
+    def surface_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(y_dot, beta1, A, A_dot) from the current inputs (spec §2.1–2.3)."""
+        P = self.params
+        s = self._setup
+        inp = self.inputs
+        p = inp["position"]
+        v = inp["velocity"]
+        e_p, e_v = formation.local_errors(
+            p, v, s.adjacency, s.pinning, s.offsets, inp["leader_position"], inp["leader_velocity"]
+        )
+        core, beta1 = sliding.fixed_time_core(e_p, e_v, P["k1"], P["k2"], P["nu_e"])
+        A, A_dot = s.avoidance(p, v)
+        if self._attract:
+            a, a_dot = attraction_apf(
+                p,
+                v,
+                s.adjacency,
+                P["attraction_inner_radius"],
+                P["attraction_outer_radius"],
+                P["attraction_weight"],
+                s.clamp,
+            )
+            A = A + a
+            A_dot = A_dot + a_dot
+        return e_v + core - A, beta1, A, A_dot
+
+    def evaluate(self) -> np.ndarray:
+        """U (N, 3) at the current inputs and states (spec §2.5–2.7); writes the internals outputs.
+
+        Also keeps the switching term fed to the F̄ filter and ẏ for :meth:`_advance`.
+        """
+        P = self.params
+        out = self.outputs
+        y_dot, beta1, A, A_dot = self.surface_terms()
+        y = self.y
+        iota1 = P["iota1"]
+        phi, dphi = sliding.phi(y, self._phi_eps)
+        rho = y_dot + iota1 * phi
+        gain = self.n_gain
+        switch = gain[:, None] * np.sign(rho)
+        # reaching_term(rho, gain) = switch + smooth, sharing sgn(rho) with the filter input
+        reach = switch + sliding.reaching_smooth(rho, P["lam1"], P["lam2"], P["nu0"])
+        if self._strip:
+            singular, reach, in_strip, off = strip_control_terms(
+                y, y_dot, rho, dphi, reach, gain, iota1, P["strip_epsilon"], P["strip_nu"]
+            )
+            switch = np.where(off, reach, switch)  # the applied switching term: −n sgn(ẏ_k) where off
+            out["branch"][...] = in_strip.any(axis=1)
+        else:
+            singular = (iota1 * dphi) * y_dot
+            out["branch"][...] = 0
+        bracket = self._known - self._pin_col * self.inputs["leader_acceleration"]
+        bracket += beta1
+        bracket -= A_dot
+        bracket += singular
+        bracket += reach
+        self._switch = switch
+        self._y_dot = y_dot
+        out["rho"][...] = rho
+        out["y"][...] = y
+        out["y_dot"][...] = y_dot
+        out["n_gain"][...] = gain
+        out["sigma"][...] = self.sigma
+        out["switch_filtered"][...] = self.f_bar
+        out["avoidance"][...] = A
+        return self._m_over_d * bracket
+
+    def _write_branch(self, limited: np.ndarray) -> bool:
+        """branch = 2 where a Mode C limit is active (over the 0 / 1 written by :meth:`evaluate`).
+
+        Returns whether any follower is limited.
+        """
+        if limited.any():
+            self.outputs["branch"][limited] = 2
+            return True
+        return False
+
+    def _advance(self, h: float, limited: np.ndarray | None) -> None:
+        """Forward-Euler update of F̄, then n, σ (overshoot-free, projected) and y (spec §2.8, §2.9).
+
+        χ uses the updated F̄ (the order of spec §2.9); y, n, σ stay frozen where ``limited``
+        (conditional integration, spec §2.10; ``None``: nobody limited).
+        """
+        P = self.params
+        fb = self.f_bar = self.f_bar + (h / P["tau"]) * (self._switch - self.f_bar)
+        chi = self.n_gain - np.sqrt(np.add.reduce(fb * fb, 1)) * (1.0 / P["beta"]) - P["mu"]
+        n_new, s_new = sliding.dual_layer_step(
+            self.n_gain, self.sigma, chi, h, P["sigma0"], P["gamma"], P["chi0"], P["n_max"], P["sigma_max"]
+        )
+        y_new = self.y + h * self._y_dot
+        if limited is not None:
+            n_new = np.where(limited, self.n_gain, n_new)
+            s_new = np.where(limited, self.sigma, s_new)
+            y_new = np.where(limited[:, None], self.y, y_new)
+        self.n_gain = n_new
+        self.sigma = s_new
+        self.y = y_new

@@ -1,0 +1,471 @@
+"""What every outer (formation) loop shares: parameters, their validation, ports, avoidance, command output.
+
+The outer loops (``OuterAftntsc``, ``OuterCcfc``, ``OuterFtc``) differ only in how they compute the
+thrust vector ``U_j`` (N, force on the body ``-U``; hover ``U = m g e3``). Everything around that is here,
+so that the contract of ``docs/architecture.md`` is implemented once:
+
+- :func:`outer_parameter_specs` — the shared :class:`ParameterSpec` tuple (graph, offsets, masses,
+  gravity, actuation mode, obstacle and repulsion bands, weights, barrier clamp, Mode C shaper limits);
+- :func:`validate_outer_parameters` — the cross-checks (shapes against ``n_agents``, symmetric
+  non-negative adjacency with zero diagonal, a pinned follower, every follower reachable from the
+  leader, inner radius < outer radius, ...), raising :class:`ScenarioError` naming the field;
+- :func:`outer_variables` — the shared input/output ports (method internals are appended by the caller);
+- :class:`OuterSetup` — the constants derived from the parameters (``d_bar``, pair weights, ...), the
+  avoidance APF of spec §2.3 (R-a) with a cheap distance gate, and the consensus force structure
+  ``U = (m/d_bar)[d_bar g e3 - b v0_dot - e_v_dot_des]`` of spec §2.7 / §5;
+- :class:`CommandOutput` — the output step ``U -> outputs``: actuation ``force`` (Mode D) writes ``U``,
+  ``|U|``, ``Q_d = [0,0,0,1]`` and zero desired rates; actuation ``thrust`` (Mode C) runs ``U`` through
+  :class:`~quadfleet.components.attitude_command.AttitudeCommandShaper`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from quadfleet.components import avoidance
+from quadfleet.components.attitude_command import AttitudeCommandShaper, vecdot
+from quadfleet.components.interface import ParameterSpec, Variable, var
+from quadfleet.errors import ScenarioError
+
+#: spec §4.1 obstacles ``p_bk`` (x = leader x at t = 20, 40, 60 s)
+DEFAULT_OBSTACLES = [
+    [-0.1 * math.sin(10.0 / math.pi), 50.0, 10.0],
+    [-0.1 * math.sin(20.0 / math.pi), 106.0, 23.5],
+    [-0.1 * math.sin(30.0 / math.pi), 159.0, 39.5],
+]
+#: spec §4.2: printed D1..D6 with D5 = [-0.2, 6, -3] (the printed D5 lies 0.70 m from D1)
+DEFAULT_OFFSETS = [
+    [0.5, 6.0, 3.0],
+    [0.5, 3.0, 6.0],
+    [-0.75, -6.0, -2.0],
+    [-0.25, -3.0, 4.0],
+    [-0.2, 6.0, -3.0],
+    [0.2, -2.0, -7.0],
+]
+AVOIDANCE_WEIGHT = [0.001, 0.0015, 0.0015]  # f1 = f2 of spec §4.1
+
+
+def ring_adjacency(n: int) -> np.ndarray:
+    """Undirected unit-weight ring 1-2-...-n-1 (spec §1.4 default graph for n = 6)."""
+    A = np.zeros((n, n))
+    if n > 1:
+        idx = np.arange(n)
+        A[idx, (idx + 1) % n] = 1.0
+        A[(idx + 1) % n, idx] = 1.0
+    return A
+
+
+def outer_parameter_specs() -> tuple[ParameterSpec, ...]:
+    """The parameters every outer loop accepts (contract of docs/architecture.md), spec defaults."""
+    return (
+        ParameterSpec("n_agents", 6, "1", "number of followers N", kind="int", minimum=1),
+        ParameterSpec(
+            "adjacency",
+            ring_adjacency(6).tolist(),
+            "1",
+            "follower graph a_ji (N x N, symmetric, zero diagonal); default ring 1-2-3-4-5-6-1",
+            kind="array",
+            shape=(-1, -1),
+            minimum=0.0,
+        ),
+        ParameterSpec(
+            "pinning",
+            [1.0, 0.0, 0.0, 1.0, 0.0, 0.0],
+            "1",
+            "leader pinning gains b_j (N,); default leader -> followers 1 and 4",
+            kind="array",
+            shape=(-1,),
+            minimum=0.0,
+        ),
+        ParameterSpec("offsets", DEFAULT_OFFSETS, "m", "formation offsets D_j (N, 3)", kind="array", shape=(-1, 3)),
+        ParameterSpec(
+            "mass",
+            [1.0] * 6,
+            "kg",
+            "follower masses m_j (N,)",
+            kind="array",
+            shape=(-1,),
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec("gravity", 9.8, "m/s2", "gravity g (e3 points down)", minimum=0.0, exclusive_minimum=True),
+        ParameterSpec(
+            "actuation",
+            "force",
+            "",
+            "force: U applied directly (Mode D); thrust: T and Q_d through the shaper (Mode C)",
+            kind="str",
+            choices=("force", "thrust"),
+        ),
+        ParameterSpec("obstacle_centers", DEFAULT_OBSTACLES, "m", "obstacle centres p_bk (K, 3)", kind="array"),
+        ParameterSpec(
+            "obstacle_inner_radius",
+            [1.5] * 3,
+            "m",
+            "obstacle inner radii R_b (K,)",
+            kind="array",
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec(
+            "obstacle_outer_radius",
+            [2.5] * 3,
+            "m",
+            "obstacle outer radii R_a (K,)",
+            kind="array",
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec(
+            "repulsion_inner_radius",
+            1.5,
+            "m",
+            "inter-vehicle inner radius R_d",
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec(
+            "repulsion_outer_radius",
+            3.0,
+            "m",
+            "inter-vehicle outer radius R_c",
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec(
+            "obstacle_weight",
+            AVOIDANCE_WEIGHT,
+            "1",
+            "obstacle APF weight f1 (3,)",
+            kind="array",
+            shape=(3,),
+            minimum=0.0,
+        ),
+        ParameterSpec(
+            "repulsion_weight",
+            AVOIDANCE_WEIGHT,
+            "1",
+            "repulsion APF weight f2 (3,)",
+            kind="array",
+            shape=(3,),
+            minimum=0.0,
+        ),
+        ParameterSpec(
+            "repulsion_pairs",
+            "all",
+            "",
+            "all: w_ji = 1 for every i != j (default); neighbours: w_ji = a_ji (as printed)",
+            kind="str",
+            choices=("all", "neighbours"),
+        ),
+        ParameterSpec("barrier_clamp", 0.1, "1", "d_eff = max(d, r + clamp (R - r)) in B-hat (spec §1.5)", minimum=0.0),
+        ParameterSpec("thrust_min_factor", 0.2, "1", "Mode C: U_z >= factor m g", minimum=0.0),
+        ParameterSpec("thrust_max_factor", 4.0, "1", "Mode C: U_z <= factor m g", minimum=0.0, exclusive_minimum=True),
+        ParameterSpec(
+            "tilt_max_deg",
+            60.0,
+            "deg",
+            "Mode C: |U_xy| <= tan(tilt_max) U_z",
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec(
+            "command_filter_omega",
+            80.0,
+            "rad/s",
+            "Mode C: Q_d command filter bandwidth",
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec(
+            "command_attitude",
+            "filtered",
+            "",
+            "Mode C: attitude command = filter output Qbar (filtered) or the raw extraction of U (raw)",
+            kind="str",
+            choices=("filtered", "raw"),
+        ),
+        ParameterSpec(
+            "command_filter_zeta",
+            1.0,
+            "1",
+            "Mode C: Q_d command filter damping",
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+    )
+
+
+def unreachable_followers(adjacency: np.ndarray, pinning: np.ndarray) -> list[int]:
+    """0-based followers with no graph path from a pinned follower (breadth-first search)."""
+    n = len(pinning)
+    seen = np.asarray(pinning) > 0.0
+    todo = deque(np.flatnonzero(seen).tolist())
+    while todo:
+        j = todo.popleft()
+        for i in np.flatnonzero(adjacency[j] > 0.0):
+            if not seen[i]:
+                seen[i] = True
+                todo.append(int(i))
+    return [j for j in range(n) if not seen[j]]
+
+
+def validate_outer_parameters(name: str, params: dict[str, Any]) -> None:
+    """Cross-checks of the shared outer parameters; raise ScenarioError naming ``name.field``.
+
+    Also normalises an empty obstacle set to shapes (0, 3) and (0,) in ``params``.
+    """
+    n = params["n_agents"]
+    f = lambda field: f"{name}.{field}"
+    A = params["adjacency"]
+    if A.shape != (n, n):
+        raise ScenarioError(f("adjacency"), A.tolist(), f"expected shape {n}x{n} for n_agents = {n}")
+    if np.any(np.diag(A) != 0.0):
+        raise ScenarioError(f("adjacency"), A.tolist(), "diagonal must be zero (no self-loops)")
+    if not np.array_equal(A, A.T):
+        raise ScenarioError(f("adjacency"), A.tolist(), "must be symmetric (undirected graph)")
+    for field, shape in (("pinning", (n,)), ("offsets", (n, 3)), ("mass", (n,))):
+        if params[field].shape != shape:
+            raise ScenarioError(
+                f(field),
+                params[field].tolist(),
+                f"expected shape {shape} for n_agents = {n}, got {params[field].shape}",
+            )
+    b = params["pinning"]
+    if not np.any(b > 0.0):
+        raise ScenarioError(f("pinning"), b.tolist(), "at least one follower must be pinned to the leader")
+    lost = unreachable_followers(A, b)
+    if lost:
+        raise ScenarioError(
+            f("adjacency"),
+            A.tolist(),
+            "follower(s) "
+            + ", ".join(str(j + 1) for j in lost)
+            + " not reachable from the leader through the graph (pinned: "
+            + ", ".join(str(j + 1) for j in np.flatnonzero(b > 0.0))
+            + ")",
+        )
+    C = params["obstacle_centers"]
+    if C.size == 0:
+        C = params["obstacle_centers"] = np.zeros((0, 3))
+    if C.ndim != 2 or C.shape[1] != 3:
+        raise ScenarioError(f("obstacle_centers"), C.tolist(), f"expected shape Kx3, got {C.shape}")
+    k = C.shape[0]
+    for field in ("obstacle_inner_radius", "obstacle_outer_radius"):
+        r = params[field]
+        if r.size == 0:
+            r = params[field] = np.zeros(0)
+        if r.shape != (k,):
+            raise ScenarioError(f(field), r.tolist(), f"expected shape ({k},) for {k} obstacle centre(s)")
+    ri, ro = params["obstacle_inner_radius"], params["obstacle_outer_radius"]
+    bad = np.flatnonzero(ri >= ro)
+    if bad.size:
+        j = int(bad[0])
+        raise ScenarioError(
+            f("obstacle_inner_radius"),
+            ri.tolist(),
+            f"obstacle {j + 1}: inner radius {ri[j]} must be smaller than obstacle_outer_radius {ro[j]}",
+        )
+    if params["repulsion_inner_radius"] >= params["repulsion_outer_radius"]:
+        raise ScenarioError(
+            f("repulsion_inner_radius"),
+            params["repulsion_inner_radius"],
+            f"must be smaller than repulsion_outer_radius {params['repulsion_outer_radius']}",
+        )
+    if params["barrier_clamp"] >= 1.0:
+        raise ScenarioError(f("barrier_clamp"), params["barrier_clamp"], "must be < 1 (fraction of R - r)")
+    if params["thrust_min_factor"] >= params["thrust_max_factor"]:
+        raise ScenarioError(
+            f("thrust_min_factor"),
+            params["thrust_min_factor"],
+            f"must be smaller than thrust_max_factor {params['thrust_max_factor']}",
+        )
+    if params["tilt_max_deg"] >= 90.0:
+        raise ScenarioError(f("tilt_max_deg"), params["tilt_max_deg"], "must be < 90")
+
+
+def outer_variables(n: int) -> list[Variable]:
+    """Shared outer-loop ports: the six inputs, the five command outputs, ``avoidance`` and ``branch``."""
+    return [
+        var("position", "input", (n, 3), "m", "follower positions p_j"),
+        var("velocity", "input", (n, 3), "m/s", "follower velocities v_j"),
+        var(
+            "quaternion",
+            "input",
+            (n, 4),
+            "1",
+            "follower attitudes Q_j = [q1 q2 q3 eta]",
+            [0.0, 0.0, 0.0, 1.0],
+        ),
+        var("leader_position", "input", (3,), "m", "virtual leader position p0"),
+        var("leader_velocity", "input", (3,), "m/s", "virtual leader velocity v0"),
+        var("leader_acceleration", "input", (3,), "m/s2", "virtual leader acceleration v0_dot"),
+        var("thrust_vector", "output", (n, 3), "N", "thrust vector U_j (limited in actuation thrust)"),
+        var("thrust", "output", (n,), "N", "scalar thrust T_j (|U_j| in actuation force)"),
+        var(
+            "attitude_desired",
+            "output",
+            (n, 4),
+            "1",
+            "desired attitude Q_d ([0,0,0,1] in actuation force)",
+            [0.0, 0.0, 0.0, 1.0],
+        ),
+        var("rate_desired", "output", (n, 3), "rad/s", "desired body rate w_d"),
+        var("rate_desired_dot", "output", (n, 3), "rad/s2", "desired body angular acceleration w_d_dot"),
+        var("avoidance", "output", (n, 3), "m/s2", "APF avoidance vector A_j / a_av,j (spec §2.3, §5)"),
+        var("branch", "output", (n,), "1", "0 nominal, 2 command limited (Mode C)", 0, dtype="int64"),
+    ]
+
+
+class OuterSetup:
+    """Constants derived once from the validated shared parameters, plus the shared outer-loop math."""
+
+    def __init__(self, params: dict[str, Any]):
+        self.n = n = params["n_agents"]
+        self.adjacency = params["adjacency"]
+        self.pinning = params["pinning"]
+        self.offsets = params["offsets"]
+        self.mass = params["mass"]
+        self.gravity = params["gravity"]
+        self.actuation = params["actuation"]
+        self.d_bar = self.adjacency.sum(axis=1) + self.pinning  # spec §1.4, > 0 (every follower reachable)
+        self._neg_m_over_d = -(self.mass / self.d_bar)[:, None]
+        self._neg_mb_over_d = -(self.mass * self.pinning / self.d_bar)[:, None]
+        self._m_col = self.mass[:, None]
+        self._mg = self.mass * self.gravity
+        self.obstacle_centers = params["obstacle_centers"]
+        self.obstacle_inner = params["obstacle_inner_radius"]
+        self.obstacle_outer = params["obstacle_outer_radius"]
+        self.repulsion_inner = params["repulsion_inner_radius"]
+        self.repulsion_outer = params["repulsion_outer_radius"]
+        self.obstacle_weight = params["obstacle_weight"]
+        self.repulsion_weight = params["repulsion_weight"]
+        self.clamp = params["barrier_clamp"]
+        if params["repulsion_pairs"] == "all":
+            self.pair_weights = np.ones((n, n)) - np.eye(n)
+        else:
+            self.pair_weights = self.adjacency.copy()
+        k = len(self.obstacle_centers)
+        self._k = k
+        # distance gate: squared outer radius per (follower, point), 0 where a pair never acts
+        self._points = np.vstack([self.obstacle_centers, np.zeros((n, 3))])
+        self._gate = np.hstack(
+            [
+                np.broadcast_to(self.obstacle_outer**2, (n, k)),
+                np.where(self.pair_weights > 0.0, self.repulsion_outer**2, 0.0),
+            ]
+        )
+
+    def avoidance(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """APF vector ``A_j`` and its derivative (spec §2.3 R-a), i.e. ``a_av,j`` of spec §5.
+
+        ``avoidance.obstacle_apf`` / ``avoidance.vehicle_apf`` are called only when some pair is inside
+        its outer radius (both are exactly 0 otherwise, the clamp included, since ``d_eff >= d``): this
+        gate costs ~7 us instead of ~100 us for the two full evaluations.
+        """
+        k = self._k
+        self._points[k:] = p
+        diff = p[:, None, :] - self._points[None, :, :]
+        near = vecdot(diff, diff) < self._gate
+        A = np.zeros((self.n, 3))
+        A_dot = np.zeros((self.n, 3))
+        if k and np.count_nonzero(near[:, :k]):
+            a, ad = avoidance.obstacle_apf(
+                p,
+                v,
+                self.obstacle_centers,
+                self.obstacle_inner,
+                self.obstacle_outer,
+                self.obstacle_weight,
+                self.clamp,
+            )
+            A += a
+            A_dot += ad
+        if np.count_nonzero(near[:, k:]):
+            a, ad = avoidance.vehicle_apf(
+                p,
+                v,
+                self.pair_weights,
+                self.repulsion_inner,
+                self.repulsion_outer,
+                self.repulsion_weight,
+                self.clamp,
+            )
+            A += a
+            A_dot += ad
+        return A, A_dot
+
+    def consensus_thrust_vector(
+        self, e_v_dot_des: np.ndarray, leader_acceleration: np.ndarray, a_av: np.ndarray
+    ) -> np.ndarray:
+        """``U_j = (m_j/d_bar_j)[d_bar_j g e3 - b_j v0_dot - e_v_dot_des,j] - m_j a_av,j`` (spec §5).
+
+        With the plant ``m v_dot = m g e3 - U`` this makes ``d_bar v_dot_j = b_j v0_dot + e_v_dot_des,j
+        + d_bar a_av,j``, i.e. ``e_v_dot_j = e_v_dot_des,j + d_bar a_av,j - sum_i a_ji v_dot_i``
+        (neighbours' accelerations are not fed forward). Pass ``a_av = 0`` for a method whose avoidance
+        lives in its own surface.
+        """
+        U = self._neg_m_over_d * e_v_dot_des + self._neg_mb_over_d * leader_acceleration
+        U[:, 2] += self._mg
+        U -= self._m_col * a_av
+        return U
+
+
+class CommandOutput:
+    """The outer loop's output step ``U -> outputs`` (spec §2.10), shared by every outer method.
+
+    Actuation ``force`` (Mode D): ``thrust_vector = U``, ``thrust = |U|``, ``attitude_desired = [0,0,0,1]``,
+    zero desired rates, nothing limited. Actuation ``thrust`` (Mode C): ``U`` through the
+    :class:`AttitudeCommandShaper`; ``thrust_vector`` is then the *limited* ``U`` and ``attitude_desired``
+    the filtered command ``Qbar`` (parameter ``command_attitude = "raw"``: the raw extraction). List the attribute
+    holding this object in the component's ``STATE``: its shaper state deep-copies exactly.
+    """
+
+    def __init__(self, params: dict[str, Any]):
+        self.shaper: AttitudeCommandShaper | None = None
+        self.n = params["n_agents"]
+        if params["actuation"] == "thrust":
+            self.shaper = AttitudeCommandShaper(
+                self.n,
+                params["mass"],
+                params["gravity"],
+                thrust_min_factor=params["thrust_min_factor"],
+                thrust_max_factor=params["thrust_max_factor"],
+                tilt_max_deg=params["tilt_max_deg"],
+                filter_omega=params["command_filter_omega"],
+                filter_zeta=params["command_filter_zeta"],
+                filtered_attitude=params["command_attitude"] == "filtered",
+            )
+        self._none = np.zeros(self.n, dtype=bool)
+
+    def _write(self, out: dict[str, np.ndarray], U: np.ndarray, Q: np.ndarray, h: float | None) -> np.ndarray:
+        if self.shaper is None:
+            out["thrust_vector"][...] = U
+            out["thrust"][...] = np.sqrt(vecdot(U, U))
+            return self._none
+        if h is None:
+            T, Qd, wd, wd_dot, limited = self.shaper.initialize(U, Q)
+        else:
+            T, Qd, wd, wd_dot, limited = self.shaper.step(U, Q, h)
+        out["thrust_vector"][...] = self.shaper.U_limited
+        out["thrust"][...] = T
+        out["attitude_desired"][...] = Qd
+        out["rate_desired"][...] = wd
+        out["rate_desired_dot"][...] = wd_dot
+        return limited
+
+    def initialize(self, U: np.ndarray, Q: np.ndarray, outputs: dict[str, np.ndarray]) -> np.ndarray:
+        """Write the outputs at t0 (filter started at rest on ``Q_d(0)``); return the (N,) limit mask."""
+        if self.shaper is None:
+            outputs["attitude_desired"][...] = [0.0, 0.0, 0.0, 1.0]
+            outputs["rate_desired"][...] = 0.0
+            outputs["rate_desired_dot"][...] = 0.0
+        return self._write(outputs, U, Q, None)
+
+    def step(self, U: np.ndarray, Q: np.ndarray, h: float, outputs: dict[str, np.ndarray]) -> np.ndarray:
+        """Write the outputs for ``U`` held over the step of size ``h``; return the (N,) limit mask."""
+        return self._write(outputs, U, Q, h)
