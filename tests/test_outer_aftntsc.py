@@ -31,6 +31,14 @@ G_E3 = np.array([0.0, 0.0, 9.8])
 RNG = np.random.default_rng(7)
 
 
+@pytest.fixture(autouse=True)
+def _fresh_rng():
+    """Each test draws from its own seeded stream, so results do not depend on test order (xdist)."""
+    global RNG
+    RNG = np.random.default_rng(7)
+    yield
+
+
 def leader(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """p0, v0, v̇0 of spec §1.4."""
     w = 1.0 / (2.0 * math.pi)
