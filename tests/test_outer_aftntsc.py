@@ -196,7 +196,9 @@ def test_control_law_produces_the_reaching_law(mode):
     target = -sliding.reaching_term(rho, c.n_gain, c.params["lam1"], c.params["lam2"], c.params["nu0"])
     for j in range(6):
         fd, _ = richardson_rate(c, j, p, v, y, U, t, 2e-5)
-        np.testing.assert_allclose(fd, target[j], rtol=1e-8, atol=1e-8 * (1.0 + np.abs(target[j]).max()))
+        # Richardson-extrapolated differences of rho: ~1e-7 relative truncation error where phi' is steep
+        # (the exact phi near |y| = 0.02 in strip mode); a wrong term in the law is off by O(1)
+        np.testing.assert_allclose(fd, target[j], rtol=1e-6, atol=1e-6 * (1.0 + np.abs(target[j]).max()))
 
 
 def test_strip_off_manifold_pushes_y_through_the_strip():
