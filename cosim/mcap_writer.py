@@ -44,7 +44,7 @@ class FastMcapWriter:
     """Write an MCAP file: ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata``,
     ``finish``. Schemas and channels are written before the first chunk and repeated in the summary."""
 
-    def __init__(self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 3):
+    def __init__(self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 1):
         self._out = stream
         self._pos = 0
         self._crc = 0

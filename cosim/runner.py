@@ -76,36 +76,40 @@ def step_count(duration: float, step: float) -> int:
 
 
 class SafetyMonitor:
-    """Stops the run when a follower is inside an obstacle's body or two followers touch."""
+    """Stops the run when a follower is inside an obstacle's body or two followers touch.
+
+    The per-step test compares squared distances only; the message is built when a limit is crossed.
+    """
 
     def __init__(self, sc: dict):
         obs = sc["obstacles"]
         self.centers = np.array([o["center"] for o in obs], dtype=float).reshape(-1, 3)
         self.body = np.array([o["body_radius"] for o in obs], dtype=float)
+        self.body2 = self.body**2
         self.pair_limit = 2.0 * float(sc["safety"]["vehicle_radius"])
         n = len(sc["fleet"]["initial_position"])
         self.iu = np.triu_indices(n, 1)
+        self.check_pairs = self.pair_limit > 0 and len(self.iu[0]) > 0
 
     def check(self, t: float, p: np.ndarray) -> None:
         if len(self.centers):
             rel = p[:, None, :] - self.centers[None, :, :]
-            d = np.sqrt((rel * rel).sum(-1))
-            hit = d < self.body[None, :]
-            if hit.any():
-                j, k = map(int, np.argwhere(hit)[0])
+            d2 = (rel * rel).sum(-1)
+            if (d2 < self.body2).any():
+                j, k = map(int, np.argwhere(d2 < self.body2)[0])
                 raise DivergenceError(
                     t,
                     f"follower {j + 1} crashed into obstacle {k + 1} "
-                    f"(distance {d[j, k]:.3f} m < body radius {self.body[k]} m)",
+                    f"(distance {np.sqrt(d2[j, k]):.3f} m < body radius {self.body[k]} m)",
                 )
-        if self.pair_limit > 0 and len(self.iu[0]):
+        if self.check_pairs:
             diff = p[self.iu[0]] - p[self.iu[1]]
-            d = np.sqrt((diff * diff).sum(-1))
-            m = int(np.argmin(d))
-            if d[m] < self.pair_limit:
+            d2 = (diff * diff).sum(-1)
+            m = int(d2.argmin())
+            if d2[m] < self.pair_limit**2:
                 i, j = int(self.iu[0][m]) + 1, int(self.iu[1][m]) + 1
                 raise DivergenceError(
-                    t, f"followers {i} and {j} collided (distance {d[m]:.3f} m < {self.pair_limit} m)"
+                    t, f"followers {i} and {j} collided (distance {np.sqrt(d2[m]):.3f} m < {self.pair_limit} m)"
                 )
 
 
