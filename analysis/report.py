@@ -1,0 +1,326 @@
+"""The ``quadfleet analyze`` report: every metric of one run log as a JSON-ready dict, and as a table.
+
+Definitions (spec §6): formation convergence time T_c(δ) of E(t) = max_j ‖p_j − p0 − D_j‖ ("enters
+and stays" within the window, default δ = 0.1 m, T_w = 15 s: before the first obstacle), the attitude
+convergence time T_q of max_j ‖q̃_j‖ (q̃ the vector part of the inner loop's ``attitude_error``,
+threshold 0.01), their maximum; the minimum separation over all follower pairs and the minimum
+follower–obstacle distance at every logged plant sample; the steady formation residual; peak thrust
+and torque; how the run ended.
+
+Steady residual: the largest E(t) over the last ``residual_span`` seconds of the window, or from T_c
+if that is later (by definition E ≤ δ from T_c on, so the maximum over [T_c, T_w] alone would just
+be ≈ δ and say nothing about the steady state).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadfleet.analysis import metrics
+from quadfleet.analysis.runseries import RunSeries, load_run
+
+DEFAULT_THRESHOLD = 0.1  # m, spec §6.1
+DEFAULT_WINDOW = 15.0  # s, before the first avoidance activation at 16.8 s
+DEFAULT_ATTITUDE_THRESHOLD = 0.01  # ‖q̃‖, about 1.15°
+DEFAULT_RESIDUAL_SPAN = 5.0  # s
+
+
+def _num(x: float | None) -> float | None:
+    """JSON-safe float: NaN and inf become None."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def jsonable(obj: Any) -> Any:
+    """A copy of ``obj`` that ``json.dumps(allow_nan=False)`` accepts: numpy scalars and arrays become
+    Python numbers and lists, non-finite floats become None, tuples lists."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return _num(float(obj))
+    return obj
+
+
+def _max_or_none(*xs: float | None) -> float | None:
+    return None if any(x is None for x in xs) else max(xs)  # type: ignore[type-var]
+
+
+def run_status(run: RunSeries) -> dict[str, Any]:
+    """How the run ended: the ``run`` metadata, the ``/events``, non-finite states, a truncated file."""
+    meta = run.log.run
+    t_last = float(run.t[-1]) if len(run.t) else math.nan
+    events = [
+        {"time_s": _num(e.get("t")), "kind": str(e.get("kind", "")), "message": str(e.get("message", ""))}
+        for e in run.events
+    ]
+    finite = np.all(np.isfinite(run.positions), axis=(1, 2))
+    nonfinite_at = float(run.t[np.argmin(finite)]) if not finite.all() else None
+    if meta is not None:
+        status = meta.get("status", "unknown")
+        reason = meta.get("reason", "")
+        try:
+            t_end = float(meta.get("t_end", "nan"))
+        except ValueError:
+            t_end = t_last
+    else:
+        status = "unfinished"
+        reason = (
+            "the log has no 'run' record: the writer never finished it (the process was killed, or the "
+            f"file was cut); its data end at t = {t_last:.3f} s"
+        )
+        t_end = t_last
+    diverged = status == "diverged" or any(e["kind"] == "diverged" for e in events) or nonfinite_at is not None
+    if nonfinite_at is not None and status != "diverged":
+        reason = f"{reason}; the plant state is not finite from t = {nonfinite_at:.3f} s".lstrip("; ")
+    duration = run.duration
+    step = run.step or 0.0
+    short = duration is not None and (t_last < duration - 0.5 * step - metrics.TIME_EPS)
+    stopped_early = status != "completed" or short or not run.log.complete
+    return {
+        "status": status,
+        "reason": reason,
+        "t_end_s": _num(t_end),
+        "last_sample_s": _num(t_last),
+        "duration_s": duration,
+        "diverged": bool(diverged),
+        "stopped_early": bool(stopped_early),
+        "log_complete": bool(run.log.complete),
+        "events": events,
+    }
+
+
+def _sampling(run: RunSeries) -> tuple[dict[str, Any], list[str]]:
+    notes = []
+    dt = float(np.median(np.diff(run.t))) if len(run.t) > 1 else math.nan
+    out = {
+        "plant_samples": len(run.t),
+        "plant_rate_hz": _num(1.0 / dt) if dt > 0 else None,
+        "outer_samples": len(run.outer) if run.outer is not None else 0,
+        "inner_samples": len(run.inner) if run.inner is not None else 0,
+    }
+    step = run.step
+    if step and dt > 1.5 * step:
+        notes.append(
+            f"the plant is logged every {dt:.4g} s but steps every {step:.4g} s: the separations and "
+            "distances are minima over the logged samples only"
+        )
+    return out, notes
+
+
+def analyze_run(
+    run: RunSeries,
+    threshold: float = DEFAULT_THRESHOLD,
+    window: float = DEFAULT_WINDOW,
+    attitude_threshold: float = DEFAULT_ATTITUDE_THRESHOLD,
+    residual_span: float = DEFAULT_RESIDUAL_SPAN,
+) -> dict[str, Any]:
+    """Every metric of one run as a JSON-ready dict (followers, pairs and obstacles 1-based)."""
+    status = run_status(run)
+    sampling, notes = _sampling(run)
+    warnings = list(run.log.warnings)
+    out: dict[str, Any] = {
+        "log": str(run.log.path),
+        "scenario": run.name,
+        "method": run.method,
+        "actuation": run.scenario.get("actuation"),
+        "followers": run.n,
+        **status,
+        "sampling": sampling,
+        "threshold_m": threshold,
+        "window_s": window,
+        "attitude_threshold": attitude_threshold,
+    }
+
+    # --- convergence (§6.1) ---------------------------------------------------------------------
+    err = metrics.global_error(run.formation_error_norm)
+    pos = metrics.settling(run.t, err, threshold, window)
+    out["initial_error_m"] = _num(err[0]) if len(err) else None
+    out["window_end_s"] = _num(pos.window_end)
+    out["window_complete"] = pos.window_complete
+    if not pos.window_complete:
+        notes.append(
+            f"the log ends at {pos.window_end:.3f} s, before the end of the {window:g} s convergence window: "
+            "the convergence times are over the shorter window"
+        )
+    out["convergence_time_s"] = _num(pos.time)
+    out["convergence_reason"] = pos.reason
+
+    att = run.attitude_error()
+    if att is None:
+        out["attitude_convergence_time_s"] = None
+        out["attitude_convergence_reason"] = "the log has no inner-loop attitude_error"
+        att_err = None
+    else:
+        t_q, q = att
+        att_err = metrics.global_error(metrics.row_norm(q[..., :3]))
+        s_q = metrics.settling(t_q, att_err, attitude_threshold, window)
+        out["attitude_convergence_time_s"] = _num(s_q.time)
+        out["attitude_convergence_reason"] = s_q.reason
+    out["combined_convergence_time_s"] = _max_or_none(out["convergence_time_s"], out["attitude_convergence_time_s"])
+
+    # --- steady residual ------------------------------------------------------------------------
+    if pos.time is not None:
+        a = max(pos.time, pos.window_end - residual_span)
+        out["steady_residual_m"] = _num(metrics.residual(run.t, err, a, pos.window_end))
+        out["steady_residual_interval_s"] = [a, pos.window_end]
+        if att is not None:
+            out["steady_attitude_residual"] = _num(metrics.residual(att[0], att_err, a, pos.window_end))
+    else:
+        out["steady_residual_m"] = None
+        out["steady_residual_interval_s"] = None
+    out.setdefault("steady_attitude_residual", None)
+
+    # --- safety (§6.2) --------------------------------------------------------------------------
+    r_in, r_out = run.repulsion_radii
+    sep = metrics.min_pair_separation(run.t, run.positions)
+    if sep is None:
+        out["min_separation"] = None
+    else:
+        d = sep.to_dict()
+        d["repulsion_inner_radius_m"] = r_in
+        d["below_repulsion_inner_radius"] = bool(r_in is not None and sep.value_m < r_in)
+        out["min_separation"] = d
+    per = metrics.per_obstacle_minima(run.t, run.positions, run.obstacle_centers)
+    obs = min(per, key=lambda m: m.value_m) if per else None  # = metrics.min_obstacle_distance
+    out["min_obstacle_distance"] = _obstacle_entry(run, obs) if obs is not None else None
+    out["obstacle_minima"] = [_obstacle_entry(run, m) for m in per]
+
+    # --- peaks ----------------------------------------------------------------------------------
+    t_c = pos.time
+    for key, series, name in (("thrust_N", run.outer, "thrust"), ("torque_Nm", run.inner, "torque")):
+        if series is None or name not in series:
+            out[f"peak_{key}"] = None
+            out[f"peak_{key}_after_convergence"] = None
+            continue
+        p = metrics.peak(series.t, series[name])
+        out[f"peak_{key}"] = p.to_dict() if p else None
+        q = metrics.peak(series.t, series[name], start=t_c) if t_c is not None else None
+        out[f"peak_{key}_after_convergence"] = q.to_dict() if q else None
+
+    out["notes"] = notes
+    out["warnings"] = warnings
+    return jsonable(out)
+
+
+def _obstacle_entry(run: RunSeries, m: metrics.ObstacleMinimum) -> dict[str, Any]:
+    d = m.to_dict()
+    ob = run.obstacles[m.obstacle - 1]
+    d["inner_radius_m"] = _num(ob["inner_radius"])
+    d["body_radius_m"] = _num(ob["body_radius"])
+    d["inside_inner_radius"] = bool(math.isfinite(ob["inner_radius"]) and m.value_m < ob["inner_radius"])
+    return d
+
+
+def analyze_log(
+    path: str | Path,
+    threshold: float = DEFAULT_THRESHOLD,
+    window: float = DEFAULT_WINDOW,
+    attitude_threshold: float = DEFAULT_ATTITUDE_THRESHOLD,
+    residual_span: float = DEFAULT_RESIDUAL_SPAN,
+) -> dict[str, Any]:
+    """Read a log (only the topics the report needs) and analyse it; see :func:`analyze_run`."""
+    return analyze_run(load_run(path), threshold, window, attitude_threshold, residual_span)
+
+
+# --- the human-readable table -------------------------------------------------------------------------
+
+
+def _s(x: float | None, unit: str = "s", fmt: str = ".3f") -> str:
+    return "—" if x is None else f"{x:{fmt}} {unit}"
+
+
+def format_table(r: dict[str, Any]) -> str:
+    """The report as an aligned two-column table (what ``quadfleet analyze`` prints without --json)."""
+    rows: list[tuple[str, str]] = []
+    add = lambda k, v: rows.append((k, v))  # noqa: E731
+    add("log", r["log"])
+    add(
+        "scenario / method",
+        f"{r['scenario']} / {r['method']} ({r.get('actuation') or '?'} actuation), {r['followers']} followers",
+    )
+    dur = f" of {r['duration_s']:g} s" if r.get("duration_s") is not None else ""
+    add("run", f"{r['status']} at t = {_s(r['t_end_s'])}{dur}" + (f": {r['reason']}" if r["reason"] else ""))
+    add("diverged / stopped early", f"{'yes' if r['diverged'] else 'no'} / {'yes' if r['stopped_early'] else 'no'}")
+    smp = r["sampling"]
+    rate = f" ({smp['plant_rate_hz']:.0f} Hz)" if smp.get("plant_rate_hz") else ""
+    add("samples", f"plant {smp['plant_samples']}{rate}, outer {smp['outer_samples']}, inner {smp['inner_samples']}")
+    rows.append(("", ""))
+    win = f"window {r['window_s']:g} s"
+    add(
+        f"formation convergence T_c({r['threshold_m']:g} m)",
+        _s(r["convergence_time_s"]) + (f"  ({r['convergence_reason']})" if r["convergence_reason"] else f"  ({win})"),
+    )
+    add(
+        f"attitude convergence T_q({r['attitude_threshold']:g})",
+        _s(r["attitude_convergence_time_s"])
+        + (f"  ({r['attitude_convergence_reason']})" if r["attitude_convergence_reason"] else ""),
+    )
+    add("combined max(T_c, T_q)", _s(r["combined_convergence_time_s"]))
+    if r.get("initial_error_m") is not None:
+        add("initial formation error", _s(r["initial_error_m"], "m", ".3f"))
+    iv = r.get("steady_residual_interval_s")
+    span = f"  (max over {iv[0]:.2f}–{iv[1]:.2f} s)" if iv else ""
+    add("steady formation residual", _s(r["steady_residual_m"], "m", ".3g") + span)
+    if r.get("steady_attitude_residual") is not None:
+        add("steady attitude residual (max |q~|)", f"{r['steady_attitude_residual']:.3g}")
+    rows.append(("", ""))
+    sep = r["min_separation"]
+    if sep is None:
+        add("min inter-quadrotor separation", "— (fewer than two followers)")
+    else:
+        lim = sep.get("repulsion_inner_radius_m")
+        extra = (
+            f"  (repulsion inner radius {lim:g} m{', BELOW' if sep['below_repulsion_inner_radius'] else ''})"
+            if lim is not None
+            else ""
+        )
+        add(
+            "min inter-quadrotor separation",
+            f"{sep['value_m']:.3f} m, pair {sep['pair'][0]}–{sep['pair'][1]} at t = {sep['time_s']:.3f} s{extra}",
+        )
+    ob = r["min_obstacle_distance"]
+    if ob is None:
+        add("min quadrotor–obstacle distance", "— (no obstacles)")
+    else:
+        for m in r["obstacle_minima"]:
+            inside = ", INSIDE" if m["inside_inner_radius"] else ""
+            add(
+                f"  obstacle {m['obstacle']}",
+                f"{m['value_m']:.3f} m, follower {m['follower']} at t = "
+                f"{m['time_s']:.3f} s  (inner radius {m['inner_radius_m']:g} m{inside})",
+            )
+        add(
+            "min quadrotor–obstacle distance",
+            f"{ob['value_m']:.3f} m, follower {ob['follower']}, obstacle {ob['obstacle']} at t = {ob['time_s']:.3f} s",
+        )
+    rows.append(("", ""))
+    for key, label, unit in (("thrust_N", "peak thrust", "N"), ("torque_Nm", "peak torque", "N·m")):
+        p, q = r[f"peak_{key}"], r[f"peak_{key}_after_convergence"]
+        if p is None:
+            add(label, "— (not logged)")
+            continue
+        add(label, f"{p['value']:.4g} {unit}, follower {p['follower']} at t = {p['time_s']:.3f} s")
+        if q is not None:
+            add(f"{label} after T_c", f"{q['value']:.4g} {unit}, follower {q['follower']} at t = {q['time_s']:.3f} s")
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{width}}  {v}".rstrip() for k, v in rows]
+    for n in r.get("notes", []):
+        lines.append(f"note: {n}")
+    for e in r.get("events", []):
+        if e["kind"] not in ("started", "finished"):
+            lines.append(f"event at {_s(e['time_s'])}: {e['kind']}: {e['message']}")
+    return "\n".join(lines) + "\n"

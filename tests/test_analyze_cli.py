@@ -1,0 +1,175 @@
+"""`quadfleet analyze` through click's CliRunner on synthetic logs with closed-form answers."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from mcap.writer import Writer
+
+from quadfleet.analysis.synthetic import Topic, demo_formation_log, fixed_time_time_to_go, write_log
+from quadfleet.cli.main import main
+
+REQUIRED_KEYS = {
+    "convergence_time_s",
+    "attitude_convergence_time_s",
+    "min_separation",
+    "min_obstacle_distance",
+    "steady_residual_m",
+    "diverged",
+}
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    path = tmp_path_factory.mktemp("demo") / "demo.mcap"
+    expected = demo_formation_log(path)
+    return path, expected
+
+
+def _run(*args):
+    result = CliRunner().invoke(main, list(map(str, args)))
+    return result
+
+
+def _brute_force_separation(t, p):
+    best = (math.inf, None, None)
+    for i in range(p.shape[1]):
+        for j in range(i + 1, p.shape[1]):
+            d = np.linalg.norm(p[:, i] - p[:, j], axis=1)
+            k = int(np.argmin(d))
+            if d[k] < best[0]:
+                best = (float(d[k]), [i + 1, j + 1], float(t[k]))
+    return best
+
+
+def test_json_report_has_the_known_answers(demo):
+    path, exp = demo
+    res = _run("analyze", "--json", path)
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout)
+    assert REQUIRED_KEYS <= set(r)
+    assert r["convergence_time_s"] == pytest.approx(exp["convergence_time_s"], abs=1e-3)
+    assert r["attitude_convergence_time_s"] == pytest.approx(exp["attitude_convergence_time_s"], abs=1e-4)
+    assert r["combined_convergence_time_s"] == max(r["convergence_time_s"], r["attitude_convergence_time_s"])
+    value, pair, time = _brute_force_separation(exp["t"], exp["positions"])
+    assert r["min_separation"]["value_m"] == pytest.approx(value, rel=1e-12)
+    assert r["min_separation"]["pair"] == pair and r["min_separation"]["time_s"] == pytest.approx(time)
+    ob = r["min_obstacle_distance"]
+    assert ob["value_m"] == pytest.approx(exp["obstacle"]["value_m"], abs=1e-9)
+    assert (ob["follower"], ob["obstacle"]) == (1, 1) and ob["time_s"] == pytest.approx(exp["obstacle"]["time_s"])
+    assert [o["obstacle"] for o in r["obstacle_minima"]] == [1, 2]
+    assert r["steady_residual_m"] < 1e-9  # the closed-form errors are exactly 0 after T(x0)
+    assert r["steady_residual_interval_s"] == pytest.approx([10.0, 15.0])
+    assert r["peak_thrust_N"] == pytest.approx(exp["peak_thrust_N"])
+    assert r["peak_torque_Nm"] == pytest.approx(exp["peak_torque_Nm"])
+    assert r["peak_thrust_N_after_convergence"]["value"] < 11.0
+    assert r["diverged"] is False and r["stopped_early"] is False and r["status"] == "completed"
+    assert r["followers"] == 3 and r["method"] == "aftntsc" and res.stderr == ""
+
+
+def test_threshold_and_window_options(demo):
+    path, _ = demo
+    r = json.loads(_run("analyze", "--json", "--threshold", "0.5", path).stdout)
+    assert r["convergence_time_s"] == pytest.approx(fixed_time_time_to_go(9.0) - fixed_time_time_to_go(0.5), abs=1e-3)
+    r = json.loads(_run("analyze", "--json", "--window", "0.5", path).stdout)  # too short to settle
+    assert r["convergence_time_s"] is None and "above the threshold" in r["convergence_reason"]
+    assert r["combined_convergence_time_s"] is None and r["steady_residual_m"] is None
+    assert _run("analyze", "--threshold", "-1", path).exit_code == 2
+
+
+def test_table_output(demo):
+    path, exp = demo
+    res = _run("analyze", path)
+    assert res.exit_code == 0
+    out = res.stdout
+    assert "formation convergence T_c(0.1 m)" in out and f"{exp['convergence_time_s']:.3f} s" in out
+    assert "min inter-quadrotor separation" in out and "obstacle 1" in out and "peak thrust" in out
+
+
+def test_truncated_log_still_reports_with_a_warning(tmp_path):
+    path = tmp_path / "long.mcap"
+    demo_formation_log(path, duration=40.0, rate=1000.0)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    res = _run("analyze", "--json", cut)
+    assert res.exit_code == 0, res.output
+    assert "warning:" in res.stderr and "truncated" in res.stderr
+    r = json.loads(res.stdout)
+    assert r["status"] == "unfinished" and r["stopped_early"] and not r["log_complete"]
+    assert 5.0 < r["last_sample_s"] < 35.0
+    assert r["convergence_time_s"] is not None  # the data before the cut are analysed
+    table = _run("analyze", cut)
+    assert table.exit_code == 0 and "unfinished" in table.stdout
+
+
+def test_not_mcap_is_exit_code_2(tmp_path):
+    bad = tmp_path / "run.mcap"
+    bad.write_text("hello")
+    res = _run("analyze", bad)
+    assert res.exit_code == 2
+    assert "error:" in res.stderr and "not an MCAP file" in res.stderr
+    assert _run("analyze", tmp_path / "absent.mcap").exit_code == 2
+
+
+def test_mcap_without_the_signal_topics_is_exit_code_2(tmp_path):
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        ch = w.register_channel("/events", "json", 0)
+        w.add_message(ch, log_time=0, data=b'{"t":0.0,"kind":"started","message":""}', publish_time=0)
+        w.finish()
+    res = _run("analyze", "--json", path)
+    assert res.exit_code == 2 and "/signals/plant" in res.stderr
+
+
+def test_diverged_run(tmp_path):
+    t = np.round(np.arange(0.0, 3.0001, 0.01), 9)
+    p = np.zeros((len(t), 2, 3))
+    p[:, 1, 0] = 5.0
+    p[250:, 0] = np.nan
+    lead = np.zeros((len(t), 3))
+    sc = {
+        "name": "div",
+        "method": "ftc",
+        "duration": 10.0,
+        "timing": {"step": 0.01},
+        "formation": {"offsets": [[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]]},
+    }
+    path = tmp_path / "div.mcap"
+    write_log(
+        path,
+        sc,
+        {"plant": Topic(t, {"position": p}), "leader": Topic(t, {"leader_position": lead})},
+        events=[(2.5, "diverged", "state not finite")],
+        status="diverged",
+        reason="run diverged at t = 2.500000 s: state not finite",
+    )
+    res = _run("analyze", "--json", path)
+    assert res.exit_code == 0
+    r = json.loads(res.stdout)
+    assert r["diverged"] and r["stopped_early"] and r["status"] == "diverged"
+    assert r["convergence_time_s"] is None and "not finite" in r["convergence_reason"]
+    assert r["attitude_convergence_time_s"] is None and r["peak_thrust_N"] is None
+    assert r["min_separation"]["value_m"] == pytest.approx(5.0) and r["min_obstacle_distance"] is None
+    assert "diverged" in _run("analyze", path).stdout
+
+
+def test_real_short_run(tmp_path):
+    pytest.importorskip("quadfleet.components.leader")
+    from quadfleet.cosim.runner import run_scenario
+    from quadfleet.scenarios.loader import load_scenario
+
+    path = tmp_path / "short.mcap"
+    run_scenario(load_scenario(None, ["duration=1.0"]), path, handle_signals=False)
+    res = _run("analyze", "--json", path)
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout)
+    assert REQUIRED_KEYS <= set(r) and r["followers"] == 6 and r["status"] == "completed"
+    assert r["sampling"]["plant_samples"] == 1001 and r["min_separation"]["value_m"] > 0
+    assert not r["window_complete"]
