@@ -192,7 +192,10 @@ def run_scenario(
             if progress is not None and (k % progress_every == 0 or k == n_steps):
                 progress(k, n_steps)
 
-        done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
+        # divergence is detected explicitly (plant health check, safety monitor): numpy's overflow and
+        # invalid-value warnings on the way there would only clutter the terminal
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
         if stop.signum is not None:
             status = "interrupted"
             reason = f"stopped by {signal.Signals(stop.signum).name} at t = {master.time:.6f} s"
