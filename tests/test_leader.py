@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadfleet.components.leader import LeaderReference, leader_reference
 from quadfleet.errors import ScenarioError
 

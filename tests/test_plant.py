@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
+
 from quadfleet.components import quaternion as qt
 from quadfleet.components.plant import (
     QuadrotorPlant,
@@ -17,7 +19,6 @@ from quadfleet.components.plant import (
     rk4_step,
 )
 from quadfleet.errors import DivergenceError, ScenarioError
-from scipy.integrate import solve_ivp
 
 G = 9.8
 IDENTITY = [0.0, 0.0, 0.0, 1.0]

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadfleet.components import quaternion as qt
 
 
