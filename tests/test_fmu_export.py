@@ -253,7 +253,8 @@ ISOLATED = textwrap.dedent(
     sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in repr(f).lower()]
     sys.path_hooks[:] = [h for h in sys.path_hooks if "editable" not in repr(h).lower()]
     sys.path_importer_cache.clear()
-    sys.path[:] = [p for p in sys.path if not p.startswith(sys.argv[3])]
+    # (the checkout itself leaves the path; a virtual environment inside the checkout stays, as in CI)
+    sys.path[:] = [p for p in sys.path if not (p.startswith(sys.argv[3]) and "site-packages" not in p)]
     assert importlib.util.find_spec("quadfleet") is None, "quadfleet is still importable"
     import fmpy, fmpy.fmi2, fmpy.fmi3
     path, version = sys.argv[1], int(sys.argv[2])
