@@ -154,6 +154,10 @@ def run_scenario(
     log = RunLog(out, scenario_toml, software_versions())
     status, reason, code = "completed", "reached the end of the scenario", EXIT_OK
     wall0 = time.perf_counter()
+    # divergence is detected explicitly (plant health check, safety monitor): numpy's overflow and
+    # invalid-value warnings on the way there would only clutter the terminal
+    quiet = np.errstate(over="ignore", invalid="ignore", divide="ignore")
+    quiet.__enter__()
     try:
         for name in system.order:
             role_internals = internals(comps[name], name) if name in ("outer", "inner") else None
@@ -192,10 +196,7 @@ def run_scenario(
             if progress is not None and (k % progress_every == 0 or k == n_steps):
                 progress(k, n_steps)
 
-        # divergence is detected explicitly (plant health check, safety monitor): numpy's overflow and
-        # invalid-value warnings on the way there would only clutter the terminal
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
+        done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
         if stop.signum is not None:
             status = "interrupted"
             reason = f"stopped by {signal.Signals(stop.signum).name} at t = {master.time:.6f} s"
@@ -212,6 +213,7 @@ def run_scenario(
         master.terminate()
         raise
     finally:
+        quiet.__exit__(None, None, None)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     t_end = master.time
