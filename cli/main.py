@@ -110,6 +110,7 @@ def _register_optional_commands() -> None:
         ("quadfleet.cli.plot_cmd", "plot"),
         ("quadfleet.cli.montecarlo_cmd", "montecarlo"),
         ("quadfleet.cli.fmu_cmd", "export_fmus"),
+        ("quadfleet.cli.ssp_cmd", "export_ssp"),
     ):
         try:
             mod = importlib.import_module(module)

@@ -31,7 +31,7 @@ def builtin_names() -> list[str]:
 def _read_toml(text: str, source: str) -> dict:
     try:
         return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, or an integer literal beyond Python's digit limit
         raise ScenarioError(source, "<file>", f"malformed TOML: {exc}") from None
 
 
@@ -82,7 +82,7 @@ def parse_value(text: str) -> Any:
     """A --set value: TOML syntax, or a bare string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except ValueError:  # TOMLDecodeError, or an integer literal beyond Python's digit limit
         return text
 
 
@@ -123,8 +123,25 @@ def load_scenario(name_or_path: str | None = None, overrides: list[str] | tuple[
     sc = _resolve_extends(raw, source)
     for assignment in overrides:
         apply_override(sc, assignment)
+    check_integer_range(sc)
     validate(sc)
     return sc
+
+
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def check_integer_range(node: Any, field: str = "") -> None:
+    """TOML integers are 64-bit; ``tomllib`` accepts any size, which numpy and float() cannot take."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            check_integer_range(value, f"{field}.{key}" if field else str(key))
+    elif isinstance(node, list):
+        for i, value in enumerate(node, start=1):
+            check_integer_range(value, f"{field}[{i}]")
+    elif isinstance(node, int) and not isinstance(node, bool) and not INT64_MIN <= node <= INT64_MAX:
+        digits = len(str(abs(node)))
+        raise ScenarioError(field, f"<integer of {digits} digits>", "out of the 64-bit integer range of TOML")
 
 
 # --- writing the resolved scenario back as TOML (stored in every log) ---------------------------------

@@ -22,12 +22,20 @@ ACTUATIONS = ("force", "thrust")
 SCHEMES = ("gauss-seidel", "jacobi")
 COMPONENT_ROLES = ("leader", "outer", "inner", "plant")
 BACKENDS = ("native", "fmu2", "fmu3")
+#: fleet: one plant, outer and inner loop for the whole fleet; per-vehicle: one of each per follower (N = 1)
+LAYOUTS = ("fleet", "per-vehicle")
+#: sanity bounds that keep the runner's arithmetic finite (found by tests/test_fuzz_scenarios.py)
+MAX_SCENE_INTERVAL_STEPS = 1e15
+MAX_VEHICLE_RADIUS = 1e6
 
 
 def _number(field: str, v: Any, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ScenarioError(field, v, "expected a number")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:  # an integer beyond the float range
+        raise ScenarioError(field, v, "out of range") from None
     if not np.isfinite(v):
         raise ScenarioError(field, v, "must be finite")
     if positive and v <= 0:
@@ -67,8 +75,8 @@ def _array(field: str, v: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     """A numeric array of the given shape (None = any length); returns float64."""
     try:
         arr = np.array(v, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(field, v, "expected an array of numbers") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ScenarioError(field, v, "expected an array of numbers (finite, in the float range)") from None
     if (
         isinstance(v, (int, float, bool))
         or arr.ndim != len(shape)
@@ -111,6 +119,7 @@ def validate(sc: dict) -> int:
         "actuation": lambda f, v: _choice(f, v, ACTUATIONS),
         "duration": lambda f, v: _number(f, v, positive=True),
         "seed": lambda f, v: _integer(f, v, minimum=0),
+        "layout": lambda f, v: _choice(f, v, LAYOUTS),
         "timing": None,
         "log": None,
         "fleet": None,
@@ -136,7 +145,11 @@ def validate(sc: dict) -> int:
         raise ScenarioError("timing.step", step, f"must not exceed the duration {sc['duration']}")
     _choice("timing.scheme", _require("timing", timing, "scheme"), SCHEMES)
     order = _require("timing", timing, "order")
-    if not isinstance(order, list) or sorted(order) != sorted(COMPONENT_ROLES):
+    if (
+        not isinstance(order, list)
+        or not all(isinstance(o, str) for o in order)
+        or sorted(order) != sorted(COMPONENT_ROLES)
+    ):
         raise ScenarioError("timing.order", order, f"must list each of {', '.join(COMPONENT_ROLES)} once")
     rates = _table("timing.rates", _require("timing", timing, "rates"))
     _check_keys("timing.rates", rates, dict.fromkeys(COMPONENT_ROLES))
@@ -148,7 +161,11 @@ def validate(sc: dict) -> int:
     _check_keys("log", log, dict.fromkeys(("every", "vehicle_every", "scene_rate", "trail_length")))
     _integer("log.every", _require("log", log, "every"), minimum=1)
     _integer("log.vehicle_every", _require("log", log, "vehicle_every"), minimum=1)
-    _number("log.scene_rate", _require("log", log, "scene_rate"), positive=True)
+    scene_rate = _number("log.scene_rate", _require("log", log, "scene_rate"), positive=True)
+    if not scene_rate * step * MAX_SCENE_INTERVAL_STEPS >= 1.0:  # the runner logs every round(1/(rate h)) steps
+        raise ScenarioError(
+            "log.scene_rate", scene_rate, f"too small: at least {1.0 / (MAX_SCENE_INTERVAL_STEPS * step):.3g} Hz"
+        )
     _integer("log.trail_length", _require("log", log, "trail_length"), minimum=0)
 
     fleet = _table("fleet", _require("", sc, "fleet"))
@@ -175,7 +192,8 @@ def validate(sc: dict) -> int:
         raise ScenarioError("fleet.inertia", fleet["inertia"], "every principal inertia must be > 0")
     _array("fleet.initial_velocity", _require("fleet", fleet, "initial_velocity"), (n, 3))
     quat = _array("fleet.initial_quaternion", _require("fleet", fleet, "initial_quaternion"), (n, 4))
-    norms = np.linalg.norm(quat, axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge entry: norm inf, reported below, no warning
+        norms = np.linalg.norm(quat, axis=1)
     bad = np.flatnonzero(np.abs(norms - 1.0) > 1e-9)
     if len(bad):
         j = int(bad[0])
@@ -213,9 +231,10 @@ def validate(sc: dict) -> int:
     _array("formation.offsets", _require("formation", formation, "offsets"), (n, 3))
 
     leader = _table("leader", _require("", sc, "leader"))
-    _check_keys("leader", leader, dict.fromkeys(("origin", "velocity", "sine_amplitude", "sine_frequency")))
+    _check_keys("leader", leader, dict.fromkeys(("origin", "velocity", "sine_amplitude", "sine_frequency", "backend")))
     for key in ("origin", "velocity", "sine_amplitude", "sine_frequency"):
         _array(f"leader.{key}", _require("leader", leader, key), (3,))
+    _choice("leader.backend", _require("leader", leader, "backend"), BACKENDS)
 
     obstacles = _require("", sc, "obstacles")
     if not isinstance(obstacles, list):
@@ -276,7 +295,9 @@ def validate(sc: dict) -> int:
 
     safety = _table("safety", _require("", sc, "safety"))
     _check_keys("safety", safety, dict.fromkeys(("vehicle_radius", "quaternion_drift_tolerance")))
-    _number("safety.vehicle_radius", _require("safety", safety, "vehicle_radius"), nonneg=True)
+    radius = _number("safety.vehicle_radius", _require("safety", safety, "vehicle_radius"), nonneg=True)
+    if radius > MAX_VEHICLE_RADIUS:  # the collision check squares it: keep it far from overflow
+        raise ScenarioError("safety.vehicle_radius", radius, f"must not exceed {MAX_VEHICLE_RADIUS:g} m")
     _number(
         "safety.quaternion_drift_tolerance", _require("safety", safety, "quaternion_drift_tolerance"), positive=True
     )
@@ -292,6 +313,8 @@ def validate(sc: dict) -> int:
         _check_keys(f"controllers.{method}", tables, dict.fromkeys(("outer", "inner")))
         for loop, gains in tables.items():
             _table(f"controllers.{method}.{loop}", gains)
+            if "backend" in gains:  # not a gain: which implementation runs the loop (the builder pops it)
+                _choice(f"controllers.{method}.{loop}.backend", gains["backend"], BACKENDS)
     return n
 
 
