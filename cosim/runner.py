@@ -159,7 +159,11 @@ def run_scenario(
     quiet = np.errstate(over="ignore", invalid="ignore", divide="ignore")
     quiet.__enter__()
     try:
-        for name in system.order:
+        # in the per-vehicle layout the fleet views are logged under the role names; their per-vehicle
+        # sources would only repeat the same numbers
+        hidden = {src.name for c in comps.values() for src in getattr(c, "sources", ())}
+        logged = [n for n in system.order if n not in hidden]
+        for name in logged:
             role_internals = internals(comps[name], name) if name in ("outer", "inner") else None
             log.add_component(comps[name], role_internals or None)
         log.setup_scene(
@@ -171,7 +175,7 @@ def run_scenario(
         log.event(0.0, "started", f"scenario '{sc.get('name', '')}', method {sc['method']}, {n_steps} steps of {h} s")
         master.initialize(0.0)
         sample_at_start = {n: getattr(comps[n], "OUTPUTS_AT", "start") == "start" for n in system.order}
-        for name in system.order:
+        for name in logged:
             if not sample_at_start[name]:
                 log.log_signals(name, 0.0)
         log.log_scene(0.0, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"])
@@ -180,6 +184,8 @@ def run_scenario(
 
         def after_step(k: int, due: list[str]) -> None:
             for name in due:
+                if name in hidden:
+                    continue
                 ts, hs = master.last_step[name]
                 label = ts if sample_at_start[name] else ts + hs
                 idx = int(round(label / h))
