@@ -1,5 +1,5 @@
 """``python -m quadfleet.cli`` runs the ``quadfleet`` command."""
 
-from quadfleet.cli.main import main
+from quadfleet.cli.main import entry
 
-main()
+entry()

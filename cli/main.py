@@ -6,6 +6,7 @@ Exit codes: 0 success, 1 the run diverged or a component failed (the log is fini
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
@@ -122,3 +123,23 @@ def _register_optional_commands() -> None:
 
 
 _register_optional_commands()
+
+
+def entry() -> None:
+    """The console script: run the command, then leave without the FMU libraries' exit-time destructors.
+
+    pythonfmu 0.7.0's FMI 2.0 binary frees memory twice when the process exits after loading two or
+    more FMUs (exit code 134 in about one run in eight); every log is finished by then, so a process that
+    loaded an FMU ends with ``os._exit`` and the command's own exit code.
+    """
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    if "fmpy.fmi2" in sys.modules or "quadfleet.cosim.fmu_component" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+

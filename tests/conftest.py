@@ -1,0 +1,26 @@
+"""Test-session hooks.
+
+pythonfmu 0.7.0's FMI 2.0 binary frees memory twice in its exit-time destructors: a process that loaded
+two or more FMI 2.0 FMUs sometimes aborts *after* everything has finished (exit code 134, "corrupted
+double-linked list"; seen with valgrind, about 1 process exit in 8). The results are complete by then,
+so a process that loaded an FMU ends with ``os._exit`` and its real status, skipping the faulty
+destructors. The CLI does the same (``quadfleet.cli.main``).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+_status = {"code": 0}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _status["code"] = int(exitstatus)
+
+
+def pytest_unconfigure(config):
+    if "fmpy.fmi2" in sys.modules or "quadfleet.cosim.fmu_component" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_status["code"])
