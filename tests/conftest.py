@@ -21,6 +21,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 def pytest_unconfigure(config):
     if "fmpy.fmi2" in sys.modules or "quadfleet.cosim.fmu_component" in sys.modules:
+        config.get_terminal_writer().flush()
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_status["code"])
