@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 
 from quadfleet.components.interface import Component
+from quadfleet.cosim.fault_wiring import add_fault_models
 from quadfleet.cosim.system import Connection, SystemDescription
+from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.schema import adjacency_matrix, pinning_vector
 
 # method -> (outer class path, inner class path)
@@ -236,6 +238,8 @@ def _terminate_all(comps: list[Component]) -> None:
 def build_system(sc: dict) -> SystemDescription:
     """Components and connections for a validated scenario (``layout`` fleet or per-vehicle)."""
     if sc.get("layout", "fleet") == "per-vehicle":
+        if any(sc.get("faults", {}).values()):
+            raise ScenarioError("faults", sc["faults"], "fault models are wired in the fleet layout only")
         return build_per_vehicle_system(sc)
     made: list[Component] = []
     memo: dict = {}
@@ -266,7 +270,7 @@ def build_system(sc: dict) -> SystemDescription:
     else:
         conns.append(Connection("outer.thrust", "plant.thrust"))
     timing = sc["timing"]
-    return SystemDescription(
+    system = SystemDescription(
         components={"leader": leader, "plant": plant, "outer": outer, "inner": inner},
         connections=conns,
         step=float(timing["step"]),
@@ -274,6 +278,11 @@ def build_system(sc: dict) -> SystemDescription:
         order=list(timing["order"]),
         rates={k: int(v) for k, v in timing["rates"].items()},
     )
+    try:
+        return add_fault_models(sc, system)
+    except BaseException:
+        _terminate_all(made)
+        raise
 
 
 # --- the per-vehicle layout ---------------------------------------------------------------------------------

@@ -21,6 +21,8 @@ METHODS = ("aftntsc", "ccfc", "ftc")
 ACTUATIONS = ("force", "thrust")
 SCHEMES = ("gauss-seidel", "jacobi")
 COMPONENT_ROLES = ("leader", "outer", "inner", "plant")
+#: optional fault-model tables ``[faults.<model>]`` and the component each configures (cosim.builder)
+FAULT_MODELS = ("sensing", "actuation", "links")
 BACKENDS = ("native", "fmu2", "fmu3")
 #: fleet: one plant, outer and inner loop for the whole fleet; per-vehicle: one of each per follower (N = 1)
 LAYOUTS = ("fleet", "per-vehicle")
@@ -132,11 +134,17 @@ def validate(sc: dict) -> int:
         "safety": None,
         "plant": None,
         "controllers": None,
+        "faults": None,
     }
     _check_keys("", sc, top)
     for key, check in top.items():
         if check is not None and key != "extends":
             check(key, _require("", sc, key))
+    if "faults" in sc:
+        faults = _table("faults", sc["faults"])
+        _check_keys("faults", faults, dict.fromkeys(FAULT_MODELS))
+        for model, table in faults.items():
+            _table(f"faults.{model}", table)  # the fields are checked by the fault component's parameter specs
 
     timing = _table("timing", _require("", sc, "timing"))
     _check_keys("timing", timing, dict.fromkeys(("step", "scheme", "order", "rates", "plant_substeps")))
