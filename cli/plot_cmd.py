@@ -12,32 +12,46 @@ import click
 
 
 @click.command()
-@click.argument("logs", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
+@click.argument("logs", nargs=-1, type=click.Path(exists=True, dir_okay=False))
 @click.option(
     "-o",
     "--output",
     "outdir",
     type=click.Path(file_okay=False),
-    default="figures",
-    show_default=True,
-    help="Folder for the PNG files (created if needed).",
+    default=None,
+    help="Folder for the PNG files (created if needed; default: figures, or DIR/figures with --montecarlo).",
 )
-def plot(logs: tuple[str, ...], outdir: str) -> None:
+@click.option(
+    "--montecarlo",
+    "mc_dir",
+    type=click.Path(exists=True, file_okay=False),
+    default=None,
+    help="A 'quadfleet montecarlo' folder: Figs. 10-16 (every run overlaid) and the convergence times.",
+)
+def plot(logs: tuple[str, ...], outdir: str | None, mc_dir: str | None) -> None:
     """PNG figures of run logs, as in the paper's figures 4-9, and a comparison of several logs.
 
     Per LOG: positions against the references, 3-D trajectories with the obstacles, inter-quadrotor
     and obstacle distances, formation and quaternion errors, adaptive gains and sliding variables
-    (when logged). Prints the paths written."""
+    (when logged). With --montecarlo DIR, the Monte Carlo figures of a study folder. Prints the paths
+    written."""
     from quadfleet.analysis.logreader import LogFormatError
     from quadfleet.analysis.plots import plot_logs
 
+    if not logs and mc_dir is None:
+        raise click.UsageError("give LOG files or --montecarlo DIR")
+    warn = lambda w: click.echo(f"warning: {w}", err=True)
     try:
-        paths = plot_logs(list(logs), outdir, warn=lambda w: click.echo(f"warning: {w}", err=True))
+        paths = plot_logs(list(logs), outdir or "figures", warn=warn) if logs else []
+        if mc_dir is not None:
+            from quadfleet.analysis.mc_plots import plot_montecarlo
+
+            paths += plot_montecarlo(mc_dir, outdir, warn=warn)
     except LogFormatError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
     except OSError as exc:
-        click.echo(f"error: cannot write the figures to '{outdir}': {exc}", err=True)
+        click.echo(f"error: cannot write the figures to '{outdir or 'figures'}': {exc}", err=True)
         sys.exit(2)
     for p in paths:
         click.echo(str(p))

@@ -1,0 +1,238 @@
+"""PNG figures of a Monte Carlo study folder (``quadfleet plot --montecarlo DIR``), as the paper's Figs. 10–16.
+
+Per method of the study, one figure per error component with one panel per follower and every run of
+the study overlaid: the formation errors ξ_j = p_j − p0 − D_j per axis (Figs. 10–12, over the
+convergence window) and the error quaternion Q̃_j = (q̃1, q̃2, q̃3, η̃) (Figs. 13–16, over the first
+seconds, where the attitude converges). Besides them: the convergence times of every run per method
+(Table 1 as a picture: each run a dot, mean ± standard deviation, failures counted) and max_j ‖ξ_j‖ of
+every run per method on a log scale with δ.
+
+Everything is read from the study folder: ``summary.json`` (the runs, their outcomes and T_c) and the run
+logs in ``runs/`` (through ``runseries.load_run``, as ``quadfleet plot`` does). Runs that failed are
+left out of the overlays (their states may be unbounded) with a warning; a study run with ``--no-logs``
+only gets the convergence-time figure. The figure helpers of ``analysis.plots`` are reused.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from quadfleet.analysis.logreader import LogFormatError
+from quadfleet.analysis.metrics import global_error
+from quadfleet.analysis.plots import _colors, _figure, _positive, envelope, save
+from quadfleet.analysis.runseries import RunSeries, load_run
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+#: (paper figure, file key, axis label, source, component)
+COMPONENTS: tuple[tuple[int, str, str, str, int], ...] = (
+    (10, "x_error", r"$\xi_x$ (m)", "position", 0),
+    (11, "y_error", r"$\xi_y$ (m)", "position", 1),
+    (12, "z_error", r"$\xi_z$ (m)", "position", 2),
+    (13, "q1_error", r"$\tilde q_1$", "attitude", 0),
+    (14, "q2_error", r"$\tilde q_2$", "attitude", 1),
+    (15, "q3_error", r"$\tilde q_3$", "attitude", 2),
+    (16, "eta_error", r"$\tilde\eta$", "attitude", 3),
+)
+DEFAULT_ATTITUDE_ZOOM = 3.0  # s: the attitude converges within about 0.5 s (spec §8 item 2)
+OVERLAY_POINTS = 1500  # per line after the envelope reduction (many runs share a panel)
+
+
+def load_summary(study_dir: str | Path) -> dict[str, Any]:
+    """The study's ``summary.json``; :class:`LogFormatError` if the folder holds no readable summary."""
+    path = Path(study_dir) / "summary.json"
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise LogFormatError(f"{study_dir}: no summary.json (not a 'quadfleet montecarlo' folder)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LogFormatError(f"{path}: cannot read the study summary ({exc})") from None
+    if not isinstance(summary, dict) or not {"study", "runs", "methods"} <= set(summary):
+        raise LogFormatError(f"{path}: not a Monte Carlo summary (keys study, methods, runs expected)")
+    return summary
+
+
+def _grid_figure(rows: int, cols: int) -> tuple[Figure, np.ndarray]:
+    """A grid of panels with shared axes and fixed margins (constrained layout would double the drawing
+    time of these many-tick grids)."""
+    from matplotlib.figure import Figure
+
+    height = 0.9 + 2.3 * rows
+    fig = Figure(figsize=(11.0, height))
+    axes = fig.subplots(rows, cols, squeeze=False, sharex=True, sharey=True)
+    fig.subplots_adjust(left=0.07, right=0.985, bottom=0.55 / height, top=1 - 0.55 / height, wspace=0.06, hspace=0.28)
+    return fig, axes.reshape(-1)
+
+
+class ComponentOverlays:
+    """Figs. 10–16 of one method: a figure per component, a panel per follower, every run overlaid."""
+
+    def __init__(self, method: str, followers: int, window: float, attitude_zoom: float):
+        self.method = method
+        self.n = followers
+        self.window = window
+        self.zoom = attitude_zoom
+        self.colors = _colors(followers)
+        self.runs = 0
+        self.t_end = {"position": 0.0, "attitude": 0.0}  # the longest span plotted, for the titles
+        cols = min(3, followers)
+        rows = math.ceil(followers / cols)
+        self.figures: list[tuple[Figure, np.ndarray]] = []
+        for _ in COMPONENTS:
+            self.figures.append(_grid_figure(rows, cols))
+
+    def add(self, run: RunSeries) -> None:
+        """Overlay one run's error components (position over the window, attitude over the zoom)."""
+        if run.n != self.n:
+            raise LogFormatError(f"{run.log.path}: {run.n} followers, the study's first run has {self.n}")
+        sel = run.t <= run.t[0] + self.window
+        att = run.attitude_error()
+        for (_no, _key, _label, source, c), (_fig, axes) in zip(COMPONENTS, self.figures):
+            if source == "position":
+                t, y = envelope(run.t[sel], run.xi[sel, :, c], OVERLAY_POINTS)
+            elif att is not None:
+                ts, q = att
+                keep = ts <= ts[0] + self.zoom
+                t, y = envelope(ts[keep], q[keep, :, c], OVERLAY_POINTS)
+            else:
+                continue
+            for j in range(self.n):
+                axes[j].plot(t, y[:, j], color=self.colors[j], lw=0.7, alpha=0.6)
+            if len(t):
+                self.t_end[source] = max(self.t_end[source], float(t[-1] - t[0]))
+        self.runs += 1
+
+    def finish(self) -> list[tuple[str, Figure]]:
+        """Labels and titles; returns (file key, figure) pairs."""
+        out = []
+        for (fig_no, key, label, source, _c), (fig, axes) in zip(COMPONENTS, self.figures):
+            for j, ax in enumerate(axes):
+                if j >= self.n:
+                    ax.set_visible(False)
+                    continue
+                ax.set_title(f"follower {j + 1}", fontsize=9, loc="left")
+                ax.grid(alpha=0.3)
+                ax.axhline(0.0, color="k", lw=0.6)
+            cols = min(3, self.n)
+            for ax in axes[: self.n][-cols:]:
+                ax.set_xlabel("t (s)")
+            for ax in axes[: self.n : cols]:
+                ax.set_ylabel(label)
+            span = f"first {self.t_end[source]:.3g} s"
+            fig.suptitle(
+                f"Fig. {fig_no}: {label.split(' (')[0]} of every follower, {self.runs} Monte Carlo runs "
+                f"({span}) — {self.method}"
+            )
+            out.append((f"fig{fig_no}_{key}", fig))
+        return out
+
+
+def fig_convergence_times(summary: dict[str, Any]) -> Figure:
+    """T_c and T_q of every run per method (dots), mean ± standard deviation, failures counted."""
+    fig, axes = _figure(1, 2, height=4.0, width=11.0)
+    axes = np.asarray(axes).reshape(-1)
+    methods = list(summary["methods"])
+    runs = summary["runs"]
+    for ax, key, what in (
+        (axes[0], "convergence_time_s", "formation T_c"),
+        (axes[1], "attitude_convergence_time_s", "attitude T_q"),
+    ):
+        for k, m in enumerate(methods):
+            ok = [r for r in runs if r["method"] == m and r.get("outcome") != "failed"]
+            vals = np.array([r[key] for r in ok if r.get(key) is not None], dtype=float)
+            missing = len([r for r in runs if r["method"] == m]) - len(vals)
+            if len(vals):
+                jitter = (np.arange(len(vals)) % 7 - 3) * 0.03
+                ax.plot(k + jitter, vals, "o", ms=4, alpha=0.7, color=_colors(len(methods))[k])
+                mean, std = float(vals.mean()), float(vals.std())  # population σ (ddof = 0), as Table 1
+                ax.errorbar(k + 0.25, mean, yerr=std, fmt="s", color="k", ms=5, capsize=4)
+                ax.annotate(f"{mean:.3f} s\nσ² {std**2:.3g}", (k + 0.3, mean), fontsize=8, va="center")
+            if missing:
+                ax.annotate(
+                    f"{missing} without a value", (k, 0.02), xycoords=("data", "axes fraction"), ha="center", fontsize=8
+                )
+        ax.set_xticks(range(len(methods)), methods)
+        ax.set_xlim(-0.5, len(methods) - 0.3)
+        ax.set_ylabel(f"{what} (s)")
+        ax.grid(alpha=0.3)
+    st = summary["study"]
+    axes[0].set_title(f"δ = {st['threshold_m']:g} m, window {st['window_s']:g} s", fontsize=9, loc="left")
+    axes[1].set_title(f"threshold {st['attitude_threshold']:g}", fontsize=9, loc="left")
+    fig.suptitle(f"Monte Carlo convergence times: {st['scenario']}, {st['runs_per_method']} runs per method")
+    return fig
+
+
+def fig_global_errors(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], threshold: float) -> Figure:
+    """max_j ‖ξ_j‖ of every run, one panel per method, log scale, with δ."""
+    fig, axes = _figure(len(curves), height=2.6, sharex=True, sharey=True)
+    for ax, (m, lines) in zip(axes, curves.items()):
+        for t, e in lines:
+            ax.semilogy(t, _positive(e), lw=0.8, alpha=0.6, color="tab:blue")
+        ax.axhline(threshold, color="tab:red", ls="--", lw=1.0, label=f"δ = {threshold:g} m")
+        ax.set_ylabel(r"$\mathrm{max}_j \|\xi_j\|$ (m)")
+        ax.set_title(f"{m}: {len(lines)} runs", fontsize=9, loc="left")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle("Monte Carlo formation error of every run")
+    return fig
+
+
+def plot_montecarlo(
+    study_dir: str | Path,
+    outdir: str | Path | None = None,
+    warn: Callable[[str], None] | None = None,
+    attitude_zoom: float = DEFAULT_ATTITUDE_ZOOM,
+) -> list[Path]:
+    """Write the study's figures (``mc_*.png``) into ``outdir`` (default ``DIR/figures``); returns the paths."""
+    study_dir = Path(study_dir)
+    summary = load_summary(study_dir)
+    outdir = Path(outdir) if outdir is not None else study_dir / "figures"
+    outdir.mkdir(parents=True, exist_ok=True)
+    say = warn or (lambda _msg: None)
+    st = summary["study"]
+    window = float(st["window_s"])
+    written = [save(fig_convergence_times(summary), outdir / "mc_convergence_times.png")]
+    curves: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for m in summary["methods"]:
+        overlays: ComponentOverlays | None = None
+        for r in (r for r in summary["runs"] if r["method"] == m):
+            label = f"{m} run {r['run']}"
+            if r.get("outcome") in ("failed", "not_run"):
+                say(f"{label}: left out of the overlays ({r.get('outcome')}: {r.get('status')})")
+                continue
+            if not r.get("log"):
+                continue
+            path = study_dir / r["log"]
+            if not path.is_file():
+                say(f"{label}: log {path} not found")
+                continue
+            try:
+                run = load_run(path)
+            except LogFormatError as exc:
+                say(f"{label}: {exc}")
+                continue
+            for w in run.log.warnings:
+                say(f"{path}: {w}")
+            if overlays is None:
+                overlays = ComponentOverlays(m, run.n, window, attitude_zoom)
+            overlays.add(run)
+            sel = run.t <= run.t[0] + window
+            curves.setdefault(m, []).append(
+                envelope(run.t[sel], global_error(run.formation_error_norm[sel]), OVERLAY_POINTS)
+            )
+        if overlays is not None:
+            for key, fig in overlays.finish():
+                written.append(save(fig, outdir / f"mc_{m}_{key}.png"))
+    if curves:
+        written.append(save(fig_global_errors(curves, float(st["threshold_m"])), outdir / "mc_global_errors.png"))
+    else:
+        say(f"{study_dir}: no run logs (a --no-logs study?): only the convergence-time figure was drawn")
+    return written

@@ -1,0 +1,220 @@
+"""``quadfleet montecarlo``: the paper's Simulation II and Table 1 (see ``analysis/montecarlo.py``).
+
+Only click is imported at module level so that ``quadfleet --help`` stays fast; numpy, the simulation
+and the analysis are imported when the command runs.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+import click
+
+_POSITIVE = click.FloatRange(min=0.0, min_open=True)
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split(",") if x.strip())
+
+
+@click.command()
+@click.argument("scenario", required=False, default=None)
+@click.option("--runs", type=click.IntRange(min=1), default=20, show_default=True, help="Runs per method.")
+@click.option(
+    "--methods",
+    default="aftntsc,ftc,ccfc",
+    show_default=True,
+    help="Comma-separated methods; every method flies the same initial states.",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Seed of the study's PCG64 generator (default: the scenario's seed).",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Worker processes of the local executor (default: the CPU count; ignored with dask).",
+)
+@click.option(
+    "--executor",
+    default="local",
+    show_default=True,
+    metavar="local|dask://HOST:PORT",
+    help="Where the runs execute: local processes, or a Dask distributed scheduler.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "outdir",
+    type=click.Path(file_okay=False),
+    default="montecarlo",
+    show_default=True,
+    help="Study folder: table1.md/.csv, summary.json, runs.csv, samples.json, runs/*.mcap.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the JSON summary on stdout instead of the table.")
+@click.option("--no-logs", is_flag=True, help="Analyse each run's log from a temporary file and delete it.")
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a scenario value for every run, e.g. --set duration=20 (runs last --window s by default).",
+)
+@click.option(
+    "--threshold",
+    type=_POSITIVE,
+    default=0.1,
+    show_default=True,
+    help="Formation convergence threshold δ (m).",
+)
+@click.option(
+    "--window",
+    type=_POSITIVE,
+    default=15.0,
+    show_default=True,
+    help="Convergence window T_w (s); also the run duration unless --set duration=... is given.",
+)
+@click.option(
+    "--attitude-threshold",
+    type=_POSITIVE,
+    default=0.01,
+    show_default=True,
+    help="Attitude convergence threshold on max_j |q~_j|.",
+)
+@click.option(
+    "--extra-thresholds",
+    default="0.05,0.2",
+    show_default=True,
+    help="Further δ values (m) at which T_c is also reported (comma-separated; empty for none).",
+)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+def montecarlo(
+    scenario: str | None,
+    runs: int,
+    methods: str,
+    seed: int | None,
+    workers: int | None,
+    executor: str,
+    outdir: str,
+    as_json: bool,
+    no_logs: bool,
+    overrides: tuple[str, ...],
+    threshold: float,
+    window: float,
+    attitude_threshold: float,
+    extra_thresholds: str,
+    quiet: bool,
+) -> None:
+    """Monte Carlo study (the paper's Simulation II): Table 1 of SCENARIO (default paper-sim1).
+
+    Every run starts from the scenario's positions perturbed by U[-0.5, 0.5] m per axis and a random
+    attitude (vector part U[-1/3, 1/3]^3, eta = sqrt(1 - |q|^2)), drawn once from one seeded generator
+    and flown by every method. Each run is one task (local processes or a Dask cluster); its log is
+    analysed like `quadfleet analyze` does. Table 1: mean convergence time, population variance
+    (divide by n), min, max, failures. A run that fails or never settles is counted and listed, never
+    dropped. Exit 0 when the study finished (failed runs are results), 2 on bad input, 130/143 when
+    interrupted (the summary of the finished runs is still written).
+    """
+    from quadfleet.analysis.montecarlo import (
+        ExecutorError,
+        StudySettings,
+        classify,
+        dask_address,
+        dumps_json,
+        failure_reason,
+        prepare_study,
+        run_study,
+        table_markdown,
+    )
+    from quadfleet.cli.progress import ProgressBar
+    from quadfleet.errors import ConnectionError_, ScenarioError
+
+    def fail(exc: Exception) -> None:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+
+    try:
+        extra = _floats(extra_thresholds)
+    except ValueError:
+        fail(ScenarioError("--extra-thresholds", extra_thresholds, "expected comma-separated numbers"))
+    settings = StudySettings(
+        scenario=scenario,
+        methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
+        runs=runs,
+        seed=seed,
+        overrides=overrides,
+        threshold=threshold,
+        window=window,
+        attitude_threshold=attitude_threshold,
+        extra_thresholds=extra,
+        keep_logs=not no_logs,
+    )
+    try:
+        dask_address(executor)
+        study = prepare_study(settings, outdir)
+    except (ScenarioError, ConnectionError_, ExecutorError) as exc:
+        fail(exc)
+        return
+
+    total = len(study.tasks)
+    bar = None if quiet else ProgressBar(f"montecarlo {study.name} ({len(settings.methods)} x {runs} runs)")
+    counts = {"failed": 0, "not_settled": 0}
+
+    def progress(done: int, n: int, rec: dict) -> None:
+        outcome = classify(rec)
+        if outcome in counts:
+            counts[outcome] += 1
+        if bar is not None:
+            bar.update(done, n, f"{counts['failed']} failed, {counts['not_settled']} not settled")
+
+    received: list[int] = []
+
+    def on_sigterm(signum, frame) -> None:
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm) if _main_thread() else None
+    try:
+        summary = run_study(study, executor, workers, progress)
+    except ExecutorError as exc:
+        if bar is not None:
+            bar.close()
+        fail(exc)
+        return
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    if bar is not None:
+        bar.close()
+
+    for r in summary["runs"]:
+        if r["outcome"] == "failed":
+            click.echo(f"run failed: {r['method']} run {r['run']}: {failure_reason(r)}", err=True)
+        elif r["outcome"] == "not_settled":
+            click.echo(f"not settled: {r['method']} run {r['run']}: {failure_reason(r)}", err=True)
+    ex = summary["execution"]
+    finished = sum(r["outcome"] != "not_run" for r in summary["runs"])
+    click.echo(
+        f"{finished} of {total} runs in {ex['wall_time_s']:.1f} s wall on {ex['workers']} worker(s) "
+        f"({ex['executor']}), "
+        f"{ex['run_time_total_s']:.1f} s of run time (simulation {ex['simulation_time_total_s']:.1f} s, "
+        f"analysis {ex['analysis_time_total_s']:.1f} s; CPU {ex['cpu_time_total_s']:.1f} s); results in {study.outdir}",
+        err=True,
+    )
+    if as_json:
+        click.echo(dumps_json(summary), nl=False)
+    else:
+        click.echo(table_markdown(summary), nl=False)
+    if ex["interrupted"]:
+        click.echo("interrupted: the summary holds the runs that finished", err=True)
+        sys.exit(143 if received else 130)
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
