@@ -102,27 +102,15 @@ def scenario_show(name: str, overrides: tuple[str, ...]) -> None:
         _fail_input(exc)
 
 
-def _register_optional_commands() -> None:
-    """Commands that live in their own modules (added as they exist)."""
-    import importlib
+# commands that live in their own modules (each imports only click at module level, so --help stays fast)
+from quadfleet.cli.analyze_cmd import analyze  # noqa: E402
+from quadfleet.cli.fmu_cmd import export_fmus  # noqa: E402
+from quadfleet.cli.montecarlo_cmd import montecarlo  # noqa: E402
+from quadfleet.cli.plot_cmd import plot  # noqa: E402
+from quadfleet.cli.ssp_cmd import export_ssp  # noqa: E402
 
-    for module, attr in (
-        ("quadfleet.cli.analyze_cmd", "analyze"),
-        ("quadfleet.cli.plot_cmd", "plot"),
-        ("quadfleet.cli.montecarlo_cmd", "montecarlo"),
-        ("quadfleet.cli.fmu_cmd", "export_fmus"),
-        ("quadfleet.cli.ssp_cmd", "export_ssp"),
-    ):
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name == module:
-                continue
-            raise
-        main.add_command(getattr(mod, attr))
-
-
-_register_optional_commands()
+for _command in (analyze, plot, montecarlo, export_fmus, export_ssp):
+    main.add_command(_command)
 
 
 def entry() -> None:
