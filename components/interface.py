@@ -42,6 +42,9 @@ class Variable:
     start: Any
     description: str
     dtype: str = "float64"  # "float64", "int64" or "bool"; parameters may also be "string"
+    #: an input that may stay unconnected: it then keeps its start value (FMI semantics of an
+    #: unconnected input), e.g. the outer loops' link state when no link-failure model is present
+    required: bool = True
 
     @property
     def size(self) -> int:
@@ -240,10 +243,11 @@ def var(
     start: Any = 0.0,
     variability: Variability | None = None,
     dtype: str = "float64",
+    required: bool = True,
 ) -> Variable:
     """Shorthand for :class:`Variable` with the usual variability for each causality."""
     if variability is None:
         variability = "continuous" if causality in ("input", "output", "local") else "fixed"
         if dtype != "float64":
             variability = "discrete"
-    return Variable(name, causality, variability, tuple(shape), unit, start, description, dtype)
+    return Variable(name, causality, variability, tuple(shape), unit, start, description, dtype, required)

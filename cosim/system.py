@@ -124,6 +124,8 @@ def check_system(system: SystemDescription) -> list[tuple[Endpoint, Endpoint]]:
             if v.causality != "input":
                 continue
             mask = coverage.get((cname, v.name))
+            if mask is None and not v.required:
+                continue  # an optional input left unconnected keeps its start value
             if mask is None or not mask.all():
                 part = "is not connected" if mask is None else "is only partly connected"
                 raise ConnectionError_(f"input '{cname}.{v.name}' {part}")

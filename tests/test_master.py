@@ -205,3 +205,25 @@ def test_state_snapshot_restore_reproduces():
     m.step()
     m.step()
     assert float(system.components["plant"].outputs["x"]) == after
+
+
+class WithOptional(Gain):
+    """A controller with an optional input (unconnected: keeps its start value)."""
+
+    def _declare(self):
+        return super()._declare() + [var("bias", "input", (), "m/s", "optional offset", start=0.5, required=False)]
+
+    def _step(self, t, h):
+        self.outputs["u"][...] = -self.params["k"] * self.inputs["x"] + self.inputs["bias"]
+
+
+def test_optional_input_may_stay_unconnected():
+    system = toy("gauss-seidel", ctrl_cls=WithOptional)
+    m = Master(system)
+    m.initialize()
+    m.step()
+    assert float(system.components["plant"].outputs["x"]) == pytest.approx(1.0 + 0.1 * (-1.0 + 0.5))
+    # a required input is still an error when unconnected
+    comps = {"plant": Integrator("plant"), "ctrl": WithOptional("ctrl")}
+    with pytest.raises(ConnectionError_, match="input 'ctrl.x' is not connected"):
+        check_system(SystemDescription(comps, [Connection("ctrl.u", "plant.u")], step=0.1, order=["plant", "ctrl"]))
