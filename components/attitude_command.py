@@ -28,9 +28,9 @@ the step average ``(Qf'(t + h) - Qf'(t))/h`` of ``Qf''`` (exact for the filter, 
 ``Qf'`` itself is continuous; its sampled value carries a relative bias of about ``(w_f h)^2/12``
 (5e-4 at 80 rad/s and 1 ms) from the hold.
 
-The second half of the module is the other side of the same command, shared by the baseline inner
-loops: the tracking terms ``Q~``, ``w~`` and the desired-rate feed-forward, the rigid-body torque map,
-and the inner-loop parameters and ports of the contract.
+The other side of the same command, shared by the inner loops (the tracking terms ``Q~``, ``w~`` and the
+desired-rate feed-forward, the rigid-body torque map, the inner-loop parameters and ports of the
+contract), is in :mod:`quadfleet.components.inner_common` (re-exported here).
 """
 
 from __future__ import annotations
@@ -39,8 +39,16 @@ import numpy as np
 import scipy.linalg
 
 from quadfleet.components import quaternion
-from quadfleet.components.interface import ParameterSpec, Variable, var
-from quadfleet.errors import ScenarioError
+
+# the inner-loop helpers moved to ``inner_common``; re-exported for existing imports
+from quadfleet.components.inner_common import (  # noqa: F401
+    DEFAULT_INERTIA,
+    attitude_tracking_terms,
+    inner_parameter_specs,
+    inner_variables,
+    rigid_body_torque,
+    validate_inertia,
+)
 
 #: batched matrix-vector product and row-wise dot product (numpy >= 2.2 / 2.0 ufuncs, with fallbacks)
 matvec = getattr(np, "matvec", None) or (lambda M, x: (M @ x[..., None])[..., 0])
@@ -48,59 +56,11 @@ vecdot = getattr(np, "vecdot", None) or (lambda a, b: np.sum(a * b, axis=-1))
 _matvec, _vecdot = matvec, vecdot
 
 
-# --- batched quaternion maps for the step path ----------------------------------------------------------
-# The maps of ``quaternion`` are (bi)linear or quadratic in their arguments. Their coefficient tensors are
-# built once, at import, by evaluating the ``quaternion`` functions themselves on basis vectors, so the
-# conventions live in one place; the step path then needs two or three numpy calls per map instead of
-# 20-30 (``quaternion.error`` costs ~29 us for N = 6, :func:`error_fast` ~3 us).
-
-
-def _bilinear_tensor(f, n1: int, n2: int) -> np.ndarray:
-    """``T`` (n1, m n2) with ``f(a, b) = matvec((a @ T).reshape(-1, m, n2), b)`` for a bilinear ``f``."""
-    E1, E2 = np.eye(n1), np.eye(n2)
-    T = np.array([[np.ravel(f(E1[j], E2[k])) for k in range(n2)] for j in range(n1)])  # (n1, n2, m)
-    return np.ascontiguousarray(T.transpose(0, 2, 1).reshape(n1, -1))
-
-
-def _quadratic_tensor(f, n: int) -> np.ndarray:
-    """``S`` (n n, m) with ``f(x) = (x x^T).ravel() @ S`` for a homogeneous quadratic ``f`` (polarisation)."""
-    E = np.eye(n)
-    S = np.array(
-        [
-            [np.ravel(f(E[j])) if j == k else 0.5 * np.ravel(f(E[j] + E[k]) - f(E[j]) - f(E[k])) for k in range(n)]
-            for j in range(n)
-        ]
-    )
-    return np.ascontiguousarray(S.reshape(n * n, -1))
-
-
-_T_ERROR = _bilinear_tensor(lambda a, b: quaternion.product(quaternion.inverse(a), b), 4, 4)
-_T_ET = _bilinear_tensor(lambda Q, x: quaternion.kinematics_matrix(Q).T @ x, 4, 4)
-_T_CROSS = _bilinear_tensor(np.cross, 3, 3)
-_S_ROT = _quadratic_tensor(quaternion.rotation, 4)
-_S_B3 = _quadratic_tensor(quaternion.body_z_inertial, 4)
-
-
-def error_fast(Qd: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """``quaternion.error(Qd, Q)`` for (N, 4) arrays: ``Q~ = Qd^-1 (x) Q`` with ``eta~ >= 0``."""
-    Qe = _matvec((Qd @ _T_ERROR).reshape(-1, 4, 4), Q)
-    Qe *= np.where(Qe[:, 3:4] < 0.0, -1.0, 1.0)
-    return Qe
-
-
-def rotation_fast(Q: np.ndarray) -> np.ndarray:
-    """``quaternion.rotation(Q)`` for (N, 4) -> (N, 3, 3)."""
-    return ((Q[:, :, None] * Q[:, None, :]).reshape(-1, 16) @ _S_ROT).reshape(-1, 3, 3)
-
-
-def body_z_fast(Q: np.ndarray) -> np.ndarray:
-    """``quaternion.body_z_inertial(Q)`` (``R(Q)^T e3``) for (N, 4) -> (N, 3)."""
-    return (Q[:, :, None] * Q[:, None, :]).reshape(-1, 16) @ _S_B3
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise ``a x b`` for (N, 3) arrays (``np.cross`` is several times slower on tiny arrays)."""
-    return _matvec((a @ _T_CROSS).reshape(-1, 3, 3), b)
+# --- quaternion maps: the batched kernels of ``quaternion`` (one implementation for the whole code base) --
+error_fast = quaternion.error_rows  #: ``quaternion.error`` for (N, 4) rows
+rotation_fast = quaternion.rotation_rows  #: ``quaternion.rotation`` for (N, 4) rows
+body_z_fast = quaternion.body_z_rows  #: ``quaternion.body_z_inertial`` (``R(Q)^T e3``) for (N, 4) rows
+cross = quaternion.cross_rows  #: row-wise ``a x b`` for (N, 3) arrays
 
 
 def rate_from_quaternion_derivative(Qf: np.ndarray, Qdot: np.ndarray) -> np.ndarray:
@@ -109,7 +69,7 @@ def rate_from_quaternion_derivative(Qf: np.ndarray, Qdot: np.ndarray) -> np.ndar
     ``E`` is linear in its argument, so this is ``2 E(Qf)^T Qdot / |Qf|^2``. ``Qdot`` is (N, 4) -> (N, 3)
     or (N, 4, k) -> (N, 3, k) (several derivatives at once).
     """
-    M = (Qf @ _T_ET).reshape(-1, 3, 4)
+    M = quaternion.kinematics_transpose_rows(Qf)
     s = 2.0 / _vecdot(Qf, Qf)
     if Qdot.ndim == 3:
         return (M @ Qdot) * s[:, None, None]
@@ -303,79 +263,3 @@ class AttitudeCommandShaper:
         self._big = on_e  # rows: coefficients of Qf and of Qf'
         self._big_input = -on_e[0] + np.array([1.0, 0.0, 0.0, 0.0])  # -Q_d in e, +Q_d back into Qf(t + h)
         self._h = h
-
-
-# --- tracking the command: what every inner (attitude) loop shares ------------------------------------
-DEFAULT_INERTIA = [[0.039, 0.039, 0.12]] * 6  # spec §1.3, kg m^2 (diagonal)
-
-
-def attitude_tracking_terms(
-    Qd: np.ndarray, Q: np.ndarray, w: np.ndarray, wd: np.ndarray, wd_dot: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(Q~, w~, ff)``: error quaternion (as ``quaternion.error``, eta~ >= 0), rate error, feed-forward.
-
-    ``w~ = w - R(Q~) w_d`` and ``ff = R(Q~) w_d_dot - w~ x R(Q~) w_d``. Since
-    ``w~_dot = w_dot + S(w~) R(Q~) w_d - R(Q~) w_d_dot`` (spec §3, eq. 54), a body acceleration
-    ``w_dot = u + ff`` gives ``w~_dot = u``: the desired-rate feed-forward of a tracking law. Both extra
-    terms vanish for ``w_d = w_d_dot = 0`` (Mode D).
-    """
-    Qe = error_fast(Qd, Q)
-    if not (np.count_nonzero(wd) or np.count_nonzero(wd_dot)):  # Mode D: exactly w~ = w, ff = 0
-        return Qe, w.copy(), np.zeros_like(w)
-    R = rotation_fast(Qe)
-    Rwd = _matvec(R, wd)
-    we = w - Rwd
-    ff = _matvec(R, wd_dot) - cross(we, Rwd)
-    return Qe, we, ff
-
-
-def rigid_body_torque(inertia: np.ndarray, w: np.ndarray, accel: np.ndarray) -> np.ndarray:
-    """``Gamma = I accel + w x (I w)`` for a diagonal inertia (N, 3): gives ``w_dot = accel`` (eq. 1)."""
-    return inertia * accel + cross(w, inertia * w)
-
-
-def inner_parameter_specs() -> tuple[ParameterSpec, ...]:
-    """Shared inner-loop parameters (contract): ``n_agents`` and the diagonal ``inertia`` (N, 3)."""
-    return (
-        ParameterSpec("n_agents", 6, "1", "number of followers N", kind="int", minimum=1),
-        ParameterSpec(
-            "inertia",
-            DEFAULT_INERTIA,
-            "kg.m2",
-            "diagonal inertia (N, 3)",
-            kind="array",
-            shape=(-1, 3),
-            minimum=0.0,
-            exclusive_minimum=True,
-        ),
-    )
-
-
-def validate_inertia(name: str, params: dict) -> None:
-    """The inertia table must have one row per follower; ScenarioError names ``name.inertia``."""
-    n = params["n_agents"]
-    if params["inertia"].shape != (n, 3):
-        raise ScenarioError(
-            f"{name}.inertia", params["inertia"].tolist(), f"expected shape ({n}, 3) for n_agents = {n}"
-        )
-
-
-def inner_variables(n: int) -> list[Variable]:
-    """Shared inner-loop ports plus ``attitude_error`` and ``branch`` (baselines: always 0)."""
-    return [
-        var("quaternion", "input", (n, 4), "1", "follower attitudes Q_j", [0.0, 0.0, 0.0, 1.0]),
-        var("angular_velocity", "input", (n, 3), "rad/s", "body rates w_j"),
-        var("attitude_desired", "input", (n, 4), "1", "desired attitudes Q_d", [0.0, 0.0, 0.0, 1.0]),
-        var("rate_desired", "input", (n, 3), "rad/s", "desired body rates w_d (desired frame)"),
-        var("rate_desired_dot", "input", (n, 3), "rad/s2", "desired body angular accelerations"),
-        var("torque", "output", (n, 3), "N.m", "control torque Gamma_j"),
-        var(
-            "attitude_error",
-            "output",
-            (n, 4),
-            "1",
-            "error quaternion Q~ = Q_d^-1 (x) Q",
-            [0.0, 0.0, 0.0, 1.0],
-        ),
-        var("branch", "output", (n,), "1", "0 nominal (the baseline loops have no limiter)", 0, dtype="int64"),
-    ]

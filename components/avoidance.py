@@ -70,6 +70,78 @@ def _pair_terms(rel_p: np.ndarray, rel_v: np.ndarray, r, R, clamp: float) -> tup
     return term, term_dot
 
 
+def active_pair_terms(
+    d: np.ndarray, rel_p: np.ndarray, rel_v: np.ndarray, r, R, clamp: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_pair_terms` for pairs known to be active (:func:`active_pairs`), with their distances ``d``.
+
+    On such pairs ``d_eff = max(d, r + clamp (R - r))`` lies in (r, R), so the masks of :func:`barrier` and
+    :func:`barrier_derivative` are all true and drop out: the same expressions, evaluated in the same
+    order, give the same values with a third of the numpy calls.
+    """
+    clamped = None
+    if clamp > 0.0:
+        floor = r + clamp * (np.asarray(R, dtype=float) - r)
+        clamped = d < floor
+        d_eff = np.where(clamped, floor, d)
+    else:
+        d_eff = d
+    d2 = d_eff * d_eff
+    K = R * R - r * r
+    base = d2 - r * r
+    B = 4.0 * K * (R * R - d2) / base**3
+    dB = -8.0 * d_eff * K * (3 * R * R - r * r - 2 * d2) / base**4
+    if clamped is not None:
+        dB = np.where(clamped, 0.0, dB)
+    safe_d = np.where(d > 0.0, d, 1.0)
+    radial = np.add.reduce(rel_p * rel_v, -1)
+    Bc = B[:, None]
+    return Bc * rel_p, Bc * rel_v + (dB / safe_d * radial)[:, None] * rel_p
+
+
+def pair_sums(
+    rows: np.ndarray,
+    d: np.ndarray,
+    rel_p: np.ndarray,
+    rel_v: np.ndarray,
+    r,
+    R,
+    clamp: float,
+    n: int,
+    pair_weights: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-row sums of B-hat(|r|) r and its time derivative over a list of active pairs, (n, 3) each.
+
+    ``rows`` (M,) is the agent j of each pair (non-decreasing, as ``np.nonzero`` lists them), ``d`` (M,)
+    the distances, ``rel_p``, ``rel_v`` (M, 3) the relative positions and velocities, ``r``, ``R`` the radii
+    (scalars or (M,)), ``pair_weights`` (M,) optional w_ji; every pair must be active
+    (:func:`active_pairs`). The terms are accumulated in list order (``np.add.at`` is sequential), so
+    this gives, bit for bit, the sums over all pairs that :func:`obstacle_apf` and :func:`vehicle_apf`
+    form (every inactive pair adds an exact 0 there).
+    """
+    term, term_dot = active_pair_terms(d, rel_p, rel_v, r, R, clamp)
+    if pair_weights is not None:
+        w = pair_weights[:, None]
+        term = w * term
+        term_dot = w * term_dot
+    S = np.zeros((n, 3))
+    S_dot = np.zeros((n, 3))
+    np.add.at(S, rows, term)
+    np.add.at(S_dot, rows, term_dot)
+    return S, S_dot
+
+
+def active_pairs(d: np.ndarray, r, R, clamp: float) -> np.ndarray:
+    """Mask of the pairs at distance ``d`` whose clamped barrier or its derivative can be non-zero.
+
+    B-hat at ``d_eff = max(d, r + clamp (R - r))`` is non-zero only for ``r < d_eff < R``: ``d < R`` with
+    the clamp (``d_eff > r`` always), ``r < d < R`` without it (:func:`clamped_barrier`).
+    """
+    if clamp > 0.0:
+        return d < R
+    return (d > r) & (d < R)
+
+
 def obstacle_apf(
     positions: np.ndarray,
     velocities: np.ndarray,

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from quadfleet.components import formation
-from quadfleet.components.attitude_command import (
+from quadfleet.components.inner_common import (
     attitude_tracking_terms,
     inner_parameter_specs,
     inner_variables,
@@ -34,6 +34,7 @@ from quadfleet.components.outer_common import (
     outer_parameter_specs,
     outer_variables,
     validate_outer_parameters,
+    write_limited_branch,
 )
 
 
@@ -73,21 +74,22 @@ class OuterCcfc(Component):
     def _thrust_vector(self) -> np.ndarray:
         s, i = self._setup, self.inputs
         p, v = i["position"], i["velocity"]
-        e_p, e_v = formation.local_errors(
-            p, v, s.adjacency, s.pinning, s.offsets, i["leader_position"], i["leader_velocity"]
-        )
-        a_av, _ = s.avoidance(p, v)
-        self.outputs["avoidance"][...] = a_av
+        e_p, e_v = formation.local_errors_from_matrix(s.H, p, v, s.offsets, i["leader_position"], i["leader_velocity"])
+        a_av, _ = s.avoidance_or_none(p, v)  # None: no band active, a_av = 0
+        if a_av is None:
+            self.outputs["avoidance"].fill(0.0)
+        else:
+            self.outputs["avoidance"][...] = a_av
         des = ccfc_error_acceleration(e_p, e_v, self.params["gamma0"], self.params["gamma1"])
         return s.consensus_thrust_vector(des, i["leader_acceleration"], a_av)
 
     def _initialize(self, t0: float) -> None:
         limited = self._command.initialize(self._thrust_vector(), self.inputs["quaternion"], self.outputs)
-        self.outputs["branch"][...] = np.where(limited, 2, 0)
+        write_limited_branch(self.outputs["branch"], limited)
 
     def _step(self, t: float, h: float) -> None:
         limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
-        self.outputs["branch"][...] = np.where(limited, 2, 0)
+        write_limited_branch(self.outputs["branch"], limited)
 
 
 class InnerPd(Component):

@@ -16,6 +16,25 @@ def formation_error(positions: np.ndarray, offsets: np.ndarray, leader_position:
     return positions - leader_position[None, :] - offsets
 
 
+def consensus_matrix(adjacency: np.ndarray, pinning: np.ndarray) -> np.ndarray:
+    """H = L + B = diag(sum_i a_ji + b_j) - A, shape (N, N) (spec §1.4); constant: build it once."""
+    return np.diag(adjacency.sum(axis=1) + pinning) - adjacency
+
+
+def local_errors_from_matrix(
+    H: np.ndarray,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    offsets: np.ndarray,
+    leader_position: np.ndarray,
+    leader_velocity: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(e_p, e_v) = (H xi, H (v - v0)) for a prebuilt ``H = consensus_matrix(...)`` (the step-path form)."""
+    xi = positions - leader_position
+    xi -= offsets
+    return H @ xi, H @ (velocities - leader_velocity)
+
+
 def local_errors(
     positions: np.ndarray,
     velocities: np.ndarray,
@@ -28,12 +47,11 @@ def local_errors(
     """(e_p, e_v), each (N, 3), computed only from graph neighbours and the pinned leader.
 
     Written as H @ xi, which equals the neighbour sums above because (L xi)_j only involves
-    the rows i with a_ji != 0 and (B xi)_j only the leader when b_j != 0.
+    the rows i with a_ji != 0 and (B xi)_j only the leader when b_j != 0. Components build H once
+    (:func:`consensus_matrix`) and call :func:`local_errors_from_matrix`.
     """
-    H = np.diag(adjacency.sum(axis=1) + pinning) - adjacency
-    xi = positions - leader_position[None, :] - offsets
-    vi = velocities - leader_velocity[None, :]
-    return H @ xi, H @ vi
+    H = consensus_matrix(adjacency, pinning)
+    return local_errors_from_matrix(H, positions, velocities, offsets, leader_position, leader_velocity)
 
 
 def weighted_degree(adjacency: np.ndarray, pinning: np.ndarray) -> np.ndarray:

@@ -30,12 +30,15 @@ that produced it) to the outputs, then advances the states ``a, s, b, Gbar`` to 
 Euler. ``exit_initialization_mode`` writes the same evaluation at ``t0``.
 
 Speed (budget: well under 60 µs per ``do_step`` at N = 6): at this size a numpy call costs about
-0.3-1 µs whatever its length, so the hot path minimises calls. :func:`error_quaternion`,
-:func:`rotation_matrices` and :func:`vector_rate` give the values of ``quaternion.error``,
-``quaternion.rotation`` and ``quaternion.derivative`` 5-7 times faster at N = 6, as one outer product and
-one matrix product with coefficient tables built from those very functions, so the conventions are used,
-not restated (tested equal). The sliding-mode math is ``sliding.fixed_time_core``, ``sliding.phi``,
-``sliding.phi_times_dphi``, ``sliding.reaching_smooth`` and ``sliding.dual_layer_step``.
+0.3-1 µs whatever its length, so the hot path minimises calls. The quaternion maps are the batched
+kernels of ``quaternion`` (``error_rows``, ``rotation_rows``, ``vector_rate_rows``, ``cross_rows``: the
+values of ``quaternion.error``, ``quaternion.rotation``, ``quaternion.derivative`` and ``np.cross``, 5-7
+times faster at N = 6, from coefficient tables built from those very functions, tested equal), the
+desired-rate terms those of ``inner_common.desired_rate_terms``. The sliding-mode math is
+``sliding.fixed_time_core``, ``sliding.phi``, ``sliding.phi_times_dphi``, ``sliding.reaching_smooth`` and
+``sliding.dual_layer_step``.
+With ``QUADFLEET_NUMBA=1`` (``components/jit.py``) the regularised step runs as one numba kernel
+(``jit_kernels.inner_step``); the numpy functions here remain the reference and the default.
 """
 
 from __future__ import annotations
@@ -44,7 +47,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from quadfleet.components import quaternion, sliding
+from quadfleet.components import jit, quaternion, sliding
+from quadfleet.components.inner_common import desired_rate_terms
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.errors import ComponentError, ScenarioError
 
@@ -52,59 +56,21 @@ DEFAULT_INERTIA = (0.039, 0.039, 0.12)  # kg m^2, diagonal, spec §4.1
 
 
 # --- small vector kernels --------------------------------------------------------------------------------
-# At N = 6 a numpy call costs ~0.3-1 µs whatever its size, so the kernels below minimise the number of
-# calls: the bilinear maps (quaternion product, quaternion kinematics) and the quadratic map Q -> R(Q) are
-# one outer product and one matrix product with a constant coefficient table. The tables are built here
-# from the shared ``quaternion`` functions, so its conventions (scalar last, corrected eq. 4, R as printed,
-# eq. 2) are used, not restated.
-def _bilinear_table(f, n: int, m: int) -> np.ndarray:
-    """Table T with f(u, v) = (u (x) v).ravel() @ T for a bilinear f on R^n x R^m."""
-    eu, ev = np.eye(n), np.eye(m)
-    return np.array([np.asarray(f(eu[i], ev[j]), dtype=float).ravel() for i in range(n) for j in range(m)])
-
-
-def _quadratic_table(f, n: int) -> np.ndarray:
-    """Table T with f(u) = (u (x) u).ravel() @ T for a homogeneous quadratic f (polarisation)."""
-    return _bilinear_table(lambda u, v: 0.5 * (f(u + v) - f(u) - f(v)), n, n)
-
-
-_ERR_TABLE = _bilinear_table(lambda qd, q: quaternion.product(quaternion.inverse(qd), q), 4, 4)  # (16, 4)
-_ROT_TABLE = _quadratic_table(quaternion.rotation, 4)  # (16, 9)
-_KIN_TABLE = _bilinear_table(lambda q, w: quaternion.derivative(q, w)[:3], 4, 3)  # (12, 3)
+# The quaternion maps are the batched kernels of ``quaternion`` (one outer product and one matrix product
+# with a coefficient table built from the shared functions each, 5-7 times faster than the general
+# functions at N = 6); the names below are kept for existing callers.
+error_quaternion = quaternion.error_rows  #: Q~ = Qd^-1 (x) Q with eta~ >= 0, (N, 4) -> (N, 4)
+rotation_matrices = quaternion.rotation_rows  #: R(Q), (N, 4) -> (N, 3, 3)
+vector_rate = quaternion.vector_rate_rows  #: q_dot = 1/2 (eta I + S(q)) w, (N, 4), (N, 3) -> (N, 3)
+_cross = quaternion.cross_rows  #: a x b row-wise, (N, 3)
 _P1 = np.array([1, 2, 0])  # cyclic index permutations: (a x b)_k = a_{k+1} b_{k+2} - a_{k+2} b_{k+1}
 _P2 = np.array([2, 0, 1])
 _ONES31 = np.ones((3, 1))
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b row-wise, (N, 3) (about 8x cheaper than np.cross at N = 6)."""
-    return a.take(_P1, 1) * b.take(_P2, 1) - a.take(_P2, 1) * b.take(_P1, 1)
-
-
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a . b row-wise as a column, (N, 3), (N, 3) -> (N, 1) (per-agent scalars broadcast over axes)."""
     return (a * b) @ _ONES31
-
-
-def error_quaternion(Qd: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """Q~ = Qd^-1 (x) Q with eta~ >= 0 (spec §1.2): the values of ``quaternion.error``, (N, 4) -> (N, 4).
-
-    The sign flip to ``eta~ >= 0`` picks the shortest rotation (no unwinding through 360 degrees).
-    """
-    Qe = (Qd[:, :, None] * Q[:, None, :]).reshape(len(Q), 16) @ _ERR_TABLE
-    Qe *= np.copysign(1.0, Qe[:, 3:4])
-    return Qe
-
-
-def rotation_matrices(Q: np.ndarray) -> np.ndarray:
-    """R(Q) = ``quaternion.rotation(Q)`` (inertial -> body, spec §1.2); (N, 4) -> (N, 3, 3)."""
-    n = len(Q)
-    return ((Q[:, :, None] * Q[:, None, :]).reshape(n, 16) @ _ROT_TABLE).reshape(n, 3, 3)
-
-
-def vector_rate(Q: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """q_dot = 1/2 (eta I + S(q)) w, the vector part of ``quaternion.derivative`` (eq. 2); (N, 3)."""
-    return (Q[:, :, None] * w[:, None, :]).reshape(len(Q), 12) @ _KIN_TABLE
 
 
 def gyroscopic_coefficients(inertia: np.ndarray) -> np.ndarray:
@@ -185,13 +151,8 @@ def evaluate(
     gyro = :func:`gyroscopic_coefficients` (inertia); g from :func:`make_gains`.
     """
     Qe = error_quaternion(Qd, Q)
-    desired = np.count_nonzero(wd) or np.count_nonzero(wd_dot)  # Mode D: w_d = w_d_dot = 0 exactly
-    if desired:
-        Rv = rotation_matrices(Qe) @ np.stack((wd, wd_dot), axis=-1)  # R(Q~) w_d, R(Q~) w_d_dot
-        Rwd = Rv[:, :, 0]
-        w_err = w - Rwd
-    else:
-        w_err = w
+    desired = desired_rate_terms(Qe, w, wd, wd_dot)  # (w~, R w_d_dot - w~ x R w_d), None in Mode D
+    w_err = w if desired is None else desired[0]
 
     a_dot, x, dp, beta2 = surface(Qe, w_err, a, g)
 
@@ -200,8 +161,8 @@ def evaluate(
         known = -beta2
     else:
         known = gyro * (w.take(_P1, 1) * w.take(_P2, 1)) - beta2
-        if desired:
-            known += Rv[:, :, 1] - _cross(w_err, Rwd)
+        if desired is not None:
+            known += desired[1]
 
     # reaching law (spec §2.6 with L3, L4, nu1 and the corrected theta); s sgn(x) also feeds the filter
     switch = s * np.sign(x)
@@ -365,6 +326,9 @@ class InnerAftntsc(Component):
         self._b = np.zeros((n, 1))
         self._gbar = np.zeros((n, 3))
         self._publish(self._evaluate())
+        kernels = jit.kernels()
+        self._kernels = None if self._gains.strip else kernels  # the strip option stays on the numpy path
+        self._k_h = None
 
     def _evaluate(self) -> Evaluation:
         i = self.inputs
@@ -388,7 +352,29 @@ class InnerAftntsc(Component):
     def _step(self, t: float, h: float) -> None:
         if not 0.0 < h < self._h_max:
             raise ComponentError(self.name, t, f"step h = {h} outside (0, 2 tau = {self._h_max})")
+        if self._kernels is not None:
+            self._step_compiled(h)
+            return
         ev = self._evaluate()
         self._publish(ev)
         self._s, self._b, self._gbar = adaptation_step(self._s, self._b, self._gbar, ev.switch, h, *self._adapt)
         self._a = self._a + h * ev.a_dot
+
+    def _step_compiled(self, h: float) -> None:
+        """:meth:`_evaluate`, :meth:`_publish` and the state update in one ``jit_kernels`` call (see ``jit``)."""
+        if h != self._k_h:
+            g = self._gains
+            c1, c3 = sliding.phi_cubic_coefficients(g.eps_a)
+            adapt = [float(self.params[k]) for k in ("tau", "beta", "mu", "b0", "varpi", "xi0", "s_max", "b_max")]
+            self._k_prm = np.array([g.k3, g.k4, g.nu_q, g.iota2, g.eps_a, c1, c3, g.lam3, g.lam4, g.nu1, h, *adapt])
+            self._k_h = h
+        i, o = self.inputs, self.outputs
+        # the states are replaced, not changed in place, as on the numpy path
+        a, s, b, gbar = (np.array(v, dtype=float) for v in (self._a, self._s, self._b, self._gbar))
+        self._kernels.inner_step(
+            i["quaternion"], i["angular_velocity"], i["attitude_desired"], i["rate_desired"], i["rate_desired_dot"],
+            self._inertia, self._gyro, self._k_prm, self._gains.lump_known, a, s, b, gbar, o["torque"], o["x"],
+            o["a"], o["a_dot"], o["s_gain"], o["b_gain"], o["switch_filtered"], o["attitude_error"],
+        )  # fmt: skip
+        o["branch"].fill(0)
+        self._a, self._s, self._b, self._gbar = a, s, b, gbar

@@ -29,13 +29,17 @@ Timing (sample and hold, spec §7): ``do_step(t, h)`` samples the inputs at t, w
 advances y, n, σ, F̄ to t + h by forward Euler (the gains with the overshoot-free step of §2.8). Under the
 Gauss–Seidel order outer → inner → plant this has no exchange delay. ``exit_initialization_mode`` writes
 the same outputs for t0 without advancing the states.
+
+Speed: with ``QUADFLEET_NUMBA=1`` (``components/jit.py``) ``do_step`` runs the same law as two numba
+kernels (``jit_kernels.outer_evaluate`` / ``outer_advance``) for the regularised φ without attraction;
+the numpy methods here remain the reference and the default.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from quadfleet.components import formation, sliding
+from quadfleet.components import formation, jit, sliding
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.components.outer_common import (
     CommandOutput,
@@ -304,29 +308,80 @@ class OuterAftntsc(Component):
         U = self.evaluate()
         limited = self._command.initialize(U, self.inputs["quaternion"], self.outputs)
         self._write_branch(limited)
+        self._setup_kernels()
 
     def _step(self, t: float, h: float) -> None:
         if h > self.params["tau"]:
             raise ComponentError(
                 self.name, t, f"step h = {h} s exceeds the filter time constant tau = {self.params['tau']} s"
             )
+        if self._kernels is not None:
+            self._step_compiled(h)
+            return
         U = self.evaluate()
         limited = self._command.step(U, self.inputs["quaternion"], h, self.outputs)
         self._advance(h, limited if self._write_branch(limited) else None)
 
+    # --- optional compiled step (numba, ``jit``): same law, one call for evaluate and one for advance -----
+    def _setup_kernels(self) -> None:
+        """Use the numba kernels when available and the options are theirs (regularised phi, no attraction)."""
+        kernels = jit.kernels()
+        if kernels is None or self._strip or self._attract:
+            self._kernels = None
+            return
+        P = self.params
+        s = self._setup
+        c1, c3 = sliding.phi_cubic_coefficients(self._phi_eps)
+        names = ("k1", "k2", "nu_e", "iota1")
+        self._k_eval = np.array([*(P[k] for k in names), self._phi_eps, c1, c3, P["lam1"], P["lam2"], P["nu0"],
+                                 s.clamp, s.repulsion_inner, s.repulsion_outer])  # fmt: skip
+        self._k_pin = np.ascontiguousarray(self._pin_col[:, 0])
+        self._k_m_over_d = np.ascontiguousarray(self._m_over_d[:, 0])
+        self._k_U = np.zeros((s.n, 3))
+        self._k_switch = np.zeros((s.n, 3))
+        self._k_none = np.zeros(s.n, dtype=bool)
+        self._k_h = None
+        self._kernels = kernels
+
+    def _step_compiled(self, h: float) -> None:
+        """:meth:`evaluate`, the command output and :meth:`_advance` with ``jit_kernels`` (see ``jit``)."""
+        P = self.params
+        s = self._setup
+        inp, out = self.inputs, self.outputs
+        if h != self._k_h:
+            names = ("tau", "beta", "mu", "sigma0", "gamma", "chi0", "n_max", "sigma_max")
+            self._k_adv = np.array([h, *(float(P[k]) for k in names)])
+            self._k_h = h
+        # the states are replaced, not changed in place, as on the numpy path
+        y, n_gain = np.array(self.y, dtype=float), np.array(self.n_gain, dtype=float)
+        sigma, f_bar = np.array(self.sigma, dtype=float), np.array(self.f_bar, dtype=float)
+        self._kernels.outer_evaluate(
+            inp["position"], inp["velocity"], inp["leader_position"], inp["leader_velocity"],
+            inp["leader_acceleration"], s.H, s.offsets, s.obstacle_centers, s.obstacle_inner, s.obstacle_outer,
+            s.pair_weights, self._known, self._k_pin, self._k_m_over_d, s.obstacle_weight, s.repulsion_weight,
+            self._k_eval, y, n_gain, sigma, f_bar, self._k_U, out["rho"], out["y"], out["y_dot"], out["n_gain"],
+            out["sigma"], out["switch_filtered"], out["avoidance"], self._k_switch,
+        )  # fmt: skip
+        out["branch"].fill(0)
+        limited = self._command.step(self._k_U, inp["quaternion"], h, out)
+        if not self._write_branch(limited):
+            limited = self._k_none
+        self._kernels.outer_advance(self._k_adv, self._k_switch, out["y_dot"], limited, y, n_gain, sigma, f_bar)
+        self.y, self.n_gain, self.sigma, self.f_bar = y, n_gain, sigma, f_bar
+
     # --- the law ------------------------------------------------------------------------------------
-    def surface_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(y_dot, beta1, A, A_dot) from the current inputs (spec §2.1–2.3)."""
+    def _surface(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """(y_dot, beta1, A, A_dot) from the current inputs (spec §2.1–2.3); A, A_dot None when A = 0."""
         P = self.params
         s = self._setup
         inp = self.inputs
         p = inp["position"]
         v = inp["velocity"]
-        e_p, e_v = formation.local_errors(
-            p, v, s.adjacency, s.pinning, s.offsets, inp["leader_position"], inp["leader_velocity"]
+        e_p, e_v = formation.local_errors_from_matrix(
+            s.H, p, v, s.offsets, inp["leader_position"], inp["leader_velocity"]
         )
         core, beta1 = sliding.fixed_time_core(e_p, e_v, P["k1"], P["k2"], P["nu_e"])
-        A, A_dot = s.avoidance(p, v)
+        A, A_dot = s.avoidance_or_none(p, v)
         if self._attract:
             a, a_dot = attraction_apf(
                 p,
@@ -337,9 +392,23 @@ class OuterAftntsc(Component):
                 P["attraction_weight"],
                 s.clamp,
             )
-            A = A + a
-            A_dot = A_dot + a_dot
-        return e_v + core - A, beta1, A, A_dot
+            if A is None:
+                A, A_dot = a, a_dot
+            else:
+                A = A + a
+                A_dot = A_dot + a_dot
+        y_dot = e_v + core
+        if A is not None:
+            y_dot -= A
+        return y_dot, beta1, A, A_dot
+
+    def surface_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(y_dot, beta1, A, A_dot) from the current inputs (spec §2.1–2.3)."""
+        y_dot, beta1, A, A_dot = self._surface()
+        if A is None:
+            A = np.zeros_like(y_dot)
+            A_dot = np.zeros_like(y_dot)
+        return y_dot, beta1, A, A_dot
 
     def evaluate(self) -> np.ndarray:
         """U (N, 3) at the current inputs and states (spec §2.5–2.7); writes the internals outputs.
@@ -348,11 +417,12 @@ class OuterAftntsc(Component):
         """
         P = self.params
         out = self.outputs
-        y_dot, beta1, A, A_dot = self.surface_terms()
+        y_dot, beta1, A, A_dot = self._surface()
         y = self.y
         iota1 = P["iota1"]
         phi, dphi = sliding.phi(y, self._phi_eps)
-        rho = y_dot + iota1 * phi
+        rho = np.multiply(phi, iota1, out=out["rho"])
+        rho += y_dot  # rho = y_dot + iota1 phi
         gain = self.n_gain
         switch = gain[:, None] * np.sign(rho)
         # reaching_term(rho, gain) = switch + smooth, sharing sgn(rho) with the filter input
@@ -368,26 +438,29 @@ class OuterAftntsc(Component):
             out["branch"][...] = 0
         bracket = self._known - self._pin_col * self.inputs["leader_acceleration"]
         bracket += beta1
-        bracket -= A_dot
+        if A_dot is not None:
+            bracket -= A_dot
         bracket += singular
         bracket += reach
         self._switch = switch
         self._y_dot = y_dot
-        out["rho"][...] = rho
         out["y"][...] = y
         out["y_dot"][...] = y_dot
         out["n_gain"][...] = gain
         out["sigma"][...] = self.sigma
         out["switch_filtered"][...] = self.f_bar
-        out["avoidance"][...] = A
+        if A is None:
+            out["avoidance"].fill(0.0)
+        else:
+            out["avoidance"][...] = A
         return self._m_over_d * bracket
 
-    def _write_branch(self, limited: np.ndarray) -> bool:
+    def _write_branch(self, limited: np.ndarray | None) -> bool:
         """branch = 2 where a Mode C limit is active (over the 0 / 1 written by :meth:`evaluate`).
 
-        Returns whether any follower is limited.
+        Returns whether any follower is limited (``limited`` None: actuation force, nobody).
         """
-        if limited.any():
+        if limited is not None and limited.any():
             self.outputs["branch"][limited] = 2
             return True
         return False

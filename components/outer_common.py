@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from quadfleet.components import avoidance
+from quadfleet.components import avoidance, formation
 from quadfleet.components.attitude_command import AttitudeCommandShaper, vecdot
 from quadfleet.components.interface import ParameterSpec, Variable, var
 from quadfleet.errors import ScenarioError
@@ -321,6 +321,14 @@ def outer_variables(n: int) -> list[Variable]:
     ]
 
 
+def write_limited_branch(branch: np.ndarray, limited: np.ndarray | None) -> None:
+    """``branch`` = 2 where a Mode C limit is active, else 0 (``limited`` None: actuation force, none)."""
+    if limited is None:
+        branch.fill(0)
+    else:
+        branch[...] = np.where(limited, 2, 0)
+
+
 class OuterSetup:
     """Constants derived once from the validated shared parameters, plus the shared outer-loop math."""
 
@@ -349,6 +357,8 @@ class OuterSetup:
             self.pair_weights = np.ones((n, n)) - np.eye(n)
         else:
             self.pair_weights = self.adjacency.copy()
+        self._pair_mask = self.pair_weights != 0.0
+        self.H = formation.consensus_matrix(self.adjacency, self.pinning)  # spec §1.4, built once
         k = len(self.obstacle_centers)
         self._k = k
         # distance gate: squared outer radius per (follower, point), 0 where a pair never acts
@@ -361,46 +371,74 @@ class OuterSetup:
         )
 
     def avoidance(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """APF vector ``A_j`` and its derivative (spec §2.3 R-a), i.e. ``a_av,j`` of spec §5.
+        """APF vector ``A_j`` and its derivative (spec §2.3 R-a), i.e. ``a_av,j`` of spec §5, (N, 3) each."""
+        A, A_dot = self.avoidance_or_none(p, v)
+        if A is None:
+            return np.zeros((self.n, 3)), np.zeros((self.n, 3))
+        return A, A_dot
 
-        ``avoidance.obstacle_apf`` / ``avoidance.vehicle_apf`` are called only when some pair is inside
-        its outer radius (both are exactly 0 otherwise, the clamp included, since ``d_eff >= d``): this
-        gate costs ~7 us instead of ~100 us for the two full evaluations.
+    def avoidance_or_none(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """:meth:`avoidance`, with ``(None, None)`` when no pair is inside its band (A = A_dot = 0 exactly).
+
+        Gate: squared distances of every (follower, obstacle) and (follower, follower) pair against the
+        squared outer radius (one broadcast difference, ~3 us). Only when a block (obstacles, vehicles) has
+        a pair inside is the barrier evaluated, and then only on the pairs where it can be non-zero
+        (``avoidance.active_pairs``, with the distances the barrier itself uses), summed in the order of
+        the full evaluation: the result equals ``avoidance.obstacle_apf`` + ``avoidance.vehicle_apf`` bit
+        for bit (the other pairs add exact zeros), at a fraction of the ~100 us of the two full (N, K) and
+        (N, N) evaluations.
         """
         k = self._k
         self._points[k:] = p
         diff = p[:, None, :] - self._points[None, :, :]
         near = vecdot(diff, diff) < self._gate
-        A = np.zeros((self.n, 3))
-        A_dot = np.zeros((self.n, 3))
+        if not np.count_nonzero(near):
+            return None, None
+        d = np.sqrt(np.add.reduce(diff * diff, -1))  # |p_j - c_k| and |p_j - p_i|, as the barrier computes them
+        A = A_dot = None
         if k and np.count_nonzero(near[:, :k]):
-            a, ad = avoidance.obstacle_apf(
-                p,
-                v,
-                self.obstacle_centers,
-                self.obstacle_inner,
-                self.obstacle_outer,
-                self.obstacle_weight,
-                self.clamp,
-            )
-            A += a
-            A_dot += ad
+            jj, kk = np.nonzero(avoidance.active_pairs(d[:, :k], self.obstacle_inner, self.obstacle_outer, self.clamp))
+            if len(jj):
+                S, S_dot = avoidance.pair_sums(
+                    jj,
+                    d[jj, kk],
+                    diff[jj, kk],
+                    v[jj],
+                    self.obstacle_inner[kk],
+                    self.obstacle_outer[kk],
+                    self.clamp,
+                    self.n,
+                )
+                A = self.obstacle_weight * S
+                A_dot = self.obstacle_weight * S_dot
         if np.count_nonzero(near[:, k:]):
-            a, ad = avoidance.vehicle_apf(
-                p,
-                v,
-                self.pair_weights,
-                self.repulsion_inner,
-                self.repulsion_outer,
-                self.repulsion_weight,
-                self.clamp,
-            )
-            A += a
-            A_dot += ad
+            act = avoidance.active_pairs(d[:, k:], self.repulsion_inner, self.repulsion_outer, self.clamp)
+            jj, ii = np.nonzero(act & self._pair_mask)
+            if len(jj):
+                S, S_dot = avoidance.pair_sums(
+                    jj,
+                    d[jj, k + ii],
+                    diff[jj, k + ii],
+                    v[jj] - v[ii],
+                    self.repulsion_inner,
+                    self.repulsion_outer,
+                    self.clamp,
+                    self.n,
+                    self.pair_weights[jj, ii],
+                )
+                a = self.repulsion_weight * S
+                a_dot = self.repulsion_weight * S_dot
+                if A is None:
+                    A, A_dot = a, a_dot
+                else:
+                    A = A + a
+                    A_dot = A_dot + a_dot
+        if A is None:  # a gated pair with a zero barrier (on the band's edge)
+            return None, None
         return A, A_dot
 
     def consensus_thrust_vector(
-        self, e_v_dot_des: np.ndarray, leader_acceleration: np.ndarray, a_av: np.ndarray
+        self, e_v_dot_des: np.ndarray, leader_acceleration: np.ndarray, a_av: np.ndarray | None
     ) -> np.ndarray:
         """``U_j = (m_j/d_bar_j)[d_bar_j g e3 - b_j v0_dot - e_v_dot_des,j] - m_j a_av,j`` (spec §5).
 
@@ -411,7 +449,8 @@ class OuterSetup:
         """
         U = self._neg_m_over_d * e_v_dot_des + self._neg_mb_over_d * leader_acceleration
         U[:, 2] += self._mg
-        U -= self._m_col * a_av
+        if a_av is not None:  # None: a_av = 0 (no avoidance band active, see avoidance_or_none)
+            U -= self._m_col * a_av
         return U
 
 
@@ -440,13 +479,12 @@ class CommandOutput:
                 filter_zeta=params["command_filter_zeta"],
                 filtered_attitude=params["command_attitude"] == "filtered",
             )
-        self._none = np.zeros(self.n, dtype=bool)
 
-    def _write(self, out: dict[str, np.ndarray], U: np.ndarray, Q: np.ndarray, h: float | None) -> np.ndarray:
+    def _write(self, out: dict[str, np.ndarray], U: np.ndarray, Q: np.ndarray, h: float | None) -> np.ndarray | None:
         if self.shaper is None:
             out["thrust_vector"][...] = U
-            out["thrust"][...] = np.sqrt(vecdot(U, U))
-            return self._none
+            np.sqrt(vecdot(U, U), out=out["thrust"])
+            return None
         if h is None:
             T, Qd, wd, wd_dot, limited = self.shaper.initialize(U, Q)
         else:
@@ -458,14 +496,17 @@ class CommandOutput:
         out["rate_desired_dot"][...] = wd_dot
         return limited
 
-    def initialize(self, U: np.ndarray, Q: np.ndarray, outputs: dict[str, np.ndarray]) -> np.ndarray:
-        """Write the outputs at t0 (filter started at rest on ``Q_d(0)``); return the (N,) limit mask."""
+    def initialize(self, U: np.ndarray, Q: np.ndarray, outputs: dict[str, np.ndarray]) -> np.ndarray | None:
+        """Write the outputs at t0 (filter started at rest on ``Q_d(0)``); return the (N,) limit mask.
+
+        The mask is None in actuation ``force`` (nothing is ever limited).
+        """
         if self.shaper is None:
             outputs["attitude_desired"][...] = [0.0, 0.0, 0.0, 1.0]
             outputs["rate_desired"][...] = 0.0
             outputs["rate_desired_dot"][...] = 0.0
         return self._write(outputs, U, Q, None)
 
-    def step(self, U: np.ndarray, Q: np.ndarray, h: float, outputs: dict[str, np.ndarray]) -> np.ndarray:
-        """Write the outputs for ``U`` held over the step of size ``h``; return the (N,) limit mask."""
+    def step(self, U: np.ndarray, Q: np.ndarray, h: float, outputs: dict[str, np.ndarray]) -> np.ndarray | None:
+        """Write the outputs for ``U`` held over the step of size ``h``; return the (N,) limit mask (or None)."""
         return self._write(outputs, U, Q, h)

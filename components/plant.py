@@ -22,6 +22,9 @@ calls. The per-vehicle factors (1/I, gyroscopic coefficients, -T/m) are the ``sc
 inputs and gravity the ``offset``; both are computed once per step by :func:`held_terms`. (A side effect
 of the matrix product: a NaN/Inf anywhere in a vehicle's [Q, w] reaches that vehicle's whole rhs row in
 one stage, since 0 * NaN = NaN; the health check reports the vehicle and the non-finite inputs.)
+With ``QUADFLEET_NUMBA=1`` (``components/jit.py``) a step is one numba kernel call
+(``jit_kernels.plant_rk4``, the same right-hand side with explicit sums); the numpy integrator remains
+the reference and the default.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from quadfleet.components import jit
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.errors import DivergenceError, ScenarioError
 
@@ -212,6 +216,8 @@ class RK4Integrator:
         self._k_flat = self._k.reshape(4, n * 13)
         self._sines = np.empty((3, 2))
         self._offsets = np.empty((3, n, 13))
+        self._weights = np.zeros(4)
+        self._weights_h = math.nan
 
     def hold(self, actuation_input: np.ndarray, torque: np.ndarray) -> None:
         """Freeze the inputs (zero-order hold) until the next call: fills ``scale`` and ``offset``."""
@@ -266,9 +272,11 @@ class RK4Integrator:
         np.multiply(k[2], h, out=z)
         z += state
         self._rhs(offs[2], k[3])
-        h6 = h / 6.0
-        weights = np.array([h6, 2.0 * h6, 2.0 * h6, h6])
-        new = (weights @ self._k_flat).reshape(state.shape)
+        if h != self._weights_h:  # RK4 weights h/6 (1, 2, 2, 1), cached per step size
+            h6 = h / 6.0
+            self._weights = np.array([h6, 2.0 * h6, 2.0 * h6, h6])
+            self._weights_h = h
+        new = (self._weights @ self._k_flat).reshape(state.shape)
         new += state
         return new
 
@@ -511,6 +519,9 @@ class QuadrotorPlant(Component):
     def _initialize(self, t0: float) -> None:
         self._x = self._initial_state()
         self._write_outputs()
+        self._kernels = jit.kernels()  # None: the numpy path
+        self._k_sines = np.zeros((3, 2))
+        self._k_dist = np.ascontiguousarray(self.model.disturbance_columns.reshape(2, self.params["n_agents"], 13))
 
     def _write_outputs(self) -> None:
         x = self._x
@@ -521,6 +532,9 @@ class QuadrotorPlant(Component):
         out["angular_velocity"][...] = x[:, ANGULAR_VELOCITY]
 
     def _step(self, t: float, h: float) -> None:
+        if self._kernels is not None:
+            self._step_compiled(t, h)
+            return
         integ = self._integrator
         integ.hold(self.inputs[self._actuation_name], self.inputs["torque"])
         m = self.params["substeps"]
@@ -536,6 +550,36 @@ class QuadrotorPlant(Component):
             if not float(np.abs(norm - 1.0).max()) <= tol:
                 raise DivergenceError(tk + hs, self._diagnose(xn, tol))
             xn[:, QUATERNION] /= norm[:, None]
+            x = xn
+        self._x = x
+        self._write_outputs()
+
+    def _step_compiled(self, t: float, h: float) -> None:
+        """:meth:`_step` with one ``jit_kernels.plant_rk4`` call per sub-step (see ``jit``)."""
+        model = self.model
+        m = self.params["substeps"]
+        hs = h / m
+        tol = self.params["quaternion_drift_tolerance"]
+        u = self.inputs[self._actuation_name]
+        if u.ndim == 1:  # thrust T (N,): the kernel takes a column
+            u = u.reshape(-1, 1)
+        torque = self.inputs["torque"]
+        sines = self._k_sines
+        wf, wg = model.force_frequency, model.torque_frequency
+        x = self._x
+        for k in range(m):
+            tk = t + k * hs
+            if model.disturbed:  # the stage times of RK4Integrator._stage_offsets
+                tm, te = tk + 0.5 * hs, tk + hs
+                sines[0, 0], sines[0, 1] = math.sin(wf * tk), math.sin(wg * tk)
+                sines[1, 0], sines[1, 1] = math.sin(wf * tm), math.sin(wg * tm)
+                sines[2, 0], sines[2, 1] = math.sin(wf * te), math.sin(wg * te)
+            xn = np.empty_like(x)
+            if self._kernels.plant_rk4(
+                x, u, torque, model.inv_mass, model.inv_inertia, model.gyro, float(model.gravity),
+                model.thrust_mode, self._k_dist, sines, hs, tol, xn,
+            ):  # fmt: skip
+                raise DivergenceError(tk + hs, self._diagnose(xn, tol))
             x = xn
         self._x = x
         self._write_outputs()

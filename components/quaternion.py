@@ -121,3 +121,74 @@ def normalize(Q: np.ndarray) -> np.ndarray:
 def yaw(psi: float) -> np.ndarray:
     """Unit quaternion of a rotation by psi about e3 (this convention)."""
     return np.array([0.0, 0.0, np.sin(psi / 2.0), np.cos(psi / 2.0)])
+
+
+# --- batched kernels for the step path: rows of (N, 4) quaternions and (N, 3) vectors -------------------
+# At N = 6 a numpy call costs ~0.3-1 us whatever its size, so the step path wants few calls per map. The
+# maps above are bilinear (product, kinematics) or quadratic (rotation, body axis) in their arguments,
+# hence one outer product and one matrix product with a constant coefficient table each. The tables are
+# built here, at import, by evaluating the functions above on basis vectors: the conventions (scalar
+# last, corrected eq. 4, R as printed, eq. 2) are used, not restated. These are the only fast
+# quaternion kernels of the code base (the outer and inner loops and the Mode C shaper all use them).
+def bilinear_table(f, n: int, m: int) -> np.ndarray:
+    """Table T (n m, k) with ``f(u, v) = (u (x) v).ravel() @ T`` for a bilinear f on R^n x R^m."""
+    eu, ev = np.eye(n), np.eye(m)
+    return np.array([np.asarray(f(eu[i], ev[j]), dtype=float).ravel() for i in range(n) for j in range(m)])
+
+
+def quadratic_table(f, n: int) -> np.ndarray:
+    """Table T (n n, k) with ``f(u) = (u (x) u).ravel() @ T`` for a homogeneous quadratic f (polarisation)."""
+    return bilinear_table(lambda u, v: 0.5 * (f(u + v) - f(u) - f(v)), n, n)
+
+
+ERROR_TABLE = bilinear_table(lambda qd, q: product(inverse(qd), q), 4, 4)  # (16, 4)
+ROTATION_TABLE = quadratic_table(rotation, 4)  # (16, 9)
+BODY_Z_TABLE = quadratic_table(body_z_inertial, 4)  # (16, 3)
+VECTOR_RATE_TABLE = bilinear_table(lambda Q, w: derivative(Q, w)[:3], 4, 3)  # (12, 3)
+#: (4, 12): ``(Q @ KINEMATICS_T_TABLE).reshape(-1, 3, 4)`` is E(Q)^T row by row (each entry +-1 times one
+#: component of Q, so it is exact)
+KINEMATICS_T_TABLE = np.ascontiguousarray(
+    bilinear_table(lambda Q, x: kinematics_matrix(Q).T @ x, 4, 4).reshape(4, 4, 3).transpose(0, 2, 1).reshape(4, 12)
+)
+_P1 = np.array([1, 2, 0])  # cyclic index permutations: (a x b)_k = a_{k+1} b_{k+2} - a_{k+2} b_{k+1}
+_P2 = np.array([2, 0, 1])
+
+
+def _outer_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise outer products flattened, (N, n), (N, m) -> (N, n m)."""
+    return (a[:, :, None] * b[:, None, :]).reshape(len(a), -1)
+
+
+def error_rows(Qd: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Q~ = Qd^-1 (x) Q with eta~ >= 0 (shortest rotation), the values of :func:`error`; (N, 4) -> (N, 4).
+
+    Rows with eta~ = -0.0 are flipped too (sign of the zero); :func:`error` leaves them.
+    """
+    Qe = _outer_rows(Qd, Q) @ ERROR_TABLE
+    Qe *= np.copysign(1.0, Qe[:, 3:4])
+    return Qe
+
+
+def rotation_rows(Q: np.ndarray) -> np.ndarray:
+    """R(Q) of :func:`rotation` (inertial -> body); (N, 4) -> (N, 3, 3)."""
+    return (_outer_rows(Q, Q) @ ROTATION_TABLE).reshape(len(Q), 3, 3)
+
+
+def body_z_rows(Q: np.ndarray) -> np.ndarray:
+    """R(Q)^T e3 of :func:`body_z_inertial`; (N, 4) -> (N, 3)."""
+    return _outer_rows(Q, Q) @ BODY_Z_TABLE
+
+
+def vector_rate_rows(Q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """q_dot = 1/2 (eta I + S(q)) w, the vector part of :func:`derivative` (eq. 2); (N, 4), (N, 3) -> (N, 3)."""
+    return _outer_rows(Q, w) @ VECTOR_RATE_TABLE
+
+
+def kinematics_transpose_rows(Q: np.ndarray) -> np.ndarray:
+    """E(Q)^T of :func:`kinematics_matrix`, (N, 4) -> (N, 3, 4) (exact: every entry is +-Q_i)."""
+    return (Q @ KINEMATICS_T_TABLE).reshape(-1, 3, 4)
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b row-wise for (N, 3) arrays, with the same values as ``np.cross`` (several times cheaper)."""
+    return a.take(_P1, 1) * b.take(_P2, 1) - a.take(_P2, 1) * b.take(_P1, 1)

@@ -117,6 +117,10 @@ def fixed_time_core(e: np.ndarray, e_dot: np.ndarray, k1: float, k2: float, nu: 
     if _min_reduce(r, None) >= nu:  # every row outside the patch
         c = r**-0.5
         w2 = (0.5 * k2) * c / r2
+        if nu >= 1e-300:  # then r >= 1e-300 on every row: max(r, 1e-300) below is r itself
+            diag = (k1 * r + k2 * c)[..., None]
+            radial = ((k1 / r - w2) * _add_reduce(e * e_dot, -1))[..., None]
+            return diag * e, diag * e_dot + radial * e
     elif _max_reduce(r, None) < nu:  # every row inside (the converged formation)
         c = (1.25 * nu**-0.5) - (0.25 * nu**-2.5) * r2
         w2 = 0.5 * k2 * nu**-2.5
@@ -178,6 +182,10 @@ def phi(y: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
     y2 = y * y
     if _max_reduce(ay, None) < eps:  # the common case once y has converged: the cubic only
         return y * (c1 + c3 * y2), c1 + (3.0 * c3) * y2
+    if _min_reduce(ay, None) >= eps:  # the transient: the exact branch only (same values as below)
+        a = np.arctan(ay)
+        sa = np.sqrt(a)
+        return np.copysign(2.0 * sa * (1.0 + y2), y), (1.0 + 4.0 * ay * a) / sa
     inside = ay < eps
     ayc = np.maximum(ay, eps)  # exact branch evaluated off the singular point only
     a = np.arctan(ayc)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from quadfleet.components.interface import Component
-from quadfleet.cosim.fault_wiring import add_fault_models
+from quadfleet.cosim.fault_wiring import active_fault_models, add_fault_models
 from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.schema import adjacency_matrix, pinning_vector
@@ -238,8 +238,11 @@ def _terminate_all(comps: list[Component]) -> None:
 def build_system(sc: dict) -> SystemDescription:
     """Components and connections for a validated scenario (``layout`` fleet or per-vehicle)."""
     if sc.get("layout", "fleet") == "per-vehicle":
-        if any(sc.get("faults", {}).values()):
-            raise ScenarioError("faults", sc["faults"], "fault models are wired in the fleet layout only")
+        active = active_fault_models(sc)
+        if active:
+            raise ScenarioError(
+                f"faults.{active[0]}", sc["faults"][active[0]], "fault models are wired in the fleet layout only"
+            )
         return build_per_vehicle_system(sc)
     made: list[Component] = []
     memo: dict = {}

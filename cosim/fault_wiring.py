@@ -61,6 +61,22 @@ def _insert_before(order: list[str], new: str, anchors: tuple[str, ...]) -> list
     return order[:pos] + [new] + order[pos:]
 
 
+def active_fault_models(sc: dict) -> list[str]:
+    """The ``[faults.*]`` models whose settings are not all "off" (those the builder inserts)."""
+    from quadfleet.components.actuators import ActuatorModel
+    from quadfleet.components.links import LinkNetwork
+    from quadfleet.components.sensing import SensorModel
+
+    structural = {"n_agents", "seed", "actuation", "adjacency", "pinning"}
+    classes = {"sensing": SensorModel, "actuation": ActuatorModel, "links": LinkNetwork}
+    active = []
+    for model, table in (sc.get("faults") or {}).items():
+        defaults = {p.name: p.default for p in classes[model].PARAMETERS if p.name not in structural}
+        if table and not _is_off(dict(table), defaults):
+            active.append(model)
+    return active
+
+
 def add_fault_models(sc: dict, system: SystemDescription) -> SystemDescription:
     """Return ``system`` with the configured fault models inserted (unchanged when none is on)."""
     faults = sc.get("faults") or {}
@@ -115,14 +131,15 @@ def add_fault_models(sc: dict, system: SystemDescription) -> SystemDescription:
     if links:
         from quadfleet.components.links import LinkNetwork
 
-        defaults = {p.name: p.default for p in LinkNetwork.PARAMETERS
-                    if p.name not in ("n_agents", "adjacency", "pinning", "seed")}
+        defaults = {
+            p.name: p.default
+            for p in LinkNetwork.PARAMETERS
+            if p.name not in ("n_agents", "adjacency", "pinning", "seed")
+        }
         if not _is_off(links, defaults):
             outer = comps["outer"]
             if "link_active" not in outer.inputs:
-                raise ScenarioError(
-                    "faults.links", links, f"the {sc['method']} outer loop has no link_active input"
-                )
+                raise ScenarioError("faults.links", links, f"the {sc['method']} outer loop has no link_active input")
             params = {
                 "n_agents": n,
                 "adjacency": adjacency_matrix(n, sc["graph"]["edges"]),
@@ -132,8 +149,10 @@ def add_fault_models(sc: dict, system: SystemDescription) -> SystemDescription:
             }
             comps["links"] = _instantiate(LinkNetwork, "links", "links", params)
             conns = [c for c in conns if c.target not in ("outer.link_active", "outer.leader_link_active")]
-            conns += [Connection("links.link_active", "outer.link_active"),
-                      Connection("links.leader_link_active", "outer.leader_link_active")]
+            conns += [
+                Connection("links.link_active", "outer.link_active"),
+                Connection("links.leader_link_active", "outer.leader_link_active"),
+            ]
             order = order + ["links"]
             rates["links"] = 1
 

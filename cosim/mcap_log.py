@@ -254,7 +254,7 @@ class RunLog:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._signal_msgs: dict[str, tuple[int, dict]] = {}
-        self._vehicle_msgs: dict[str, list[tuple[int, dict, list[str]]]] = {}
+        self._vehicle_msgs: dict[str, tuple[list[str], list[tuple[int, dict]]]] = {}
         self._seq = 0
         self._event_ch = self._channel("/events", EVENT_SCHEMA)
         self._scene_ch: int | None = None
@@ -288,11 +288,17 @@ class RunLog:
         if vehicle_internals:
             n = comp.outputs[vehicle_internals[0]].shape[0]
             schema = vehicle_schema(comp, vehicle_internals)
+            # per-agent scalars ((N,) outputs) are read per call (one tolist each); the row of a fleet array
+            # is a live view into the output buffer, set once (outputs are written in place, by contract)
+            scalars = [name for name in vehicle_internals if comp.outputs[name].ndim == 1]
             entries = []
             for j in range(n):
                 vch = self._channel(f"/vehicles/{j + 1}/{comp.name}", schema)
-                entries.append((vch, {"t": 0.0}, vehicle_internals))
-            self._vehicle_msgs[comp.name] = entries
+                vmsg: dict[str, Any] = {"t": 0.0}
+                for name in vehicle_internals:
+                    vmsg[name] = None if name in scalars else comp.outputs[name][j]
+                entries.append((vch, vmsg))
+            self._vehicle_msgs[comp.name] = (scalars, entries)
 
     # --- per-step logging ---------------------------------------------------------------------------
     def log_signals(self, name: str, t: float) -> None:
@@ -301,11 +307,15 @@ class RunLog:
         self._write(ch, t, orjson.dumps(msg, option=NUMPY))
 
     def log_vehicles(self, comp: Component, t: float) -> None:
-        for j, (ch, msg, names) in enumerate(self._vehicle_msgs.get(comp.name, ())):
+        registered = self._vehicle_msgs.get(comp.name)
+        if registered is None:
+            return
+        scalars, entries = registered
+        values = [(name, comp.outputs[name].tolist()) for name in scalars]
+        for j, (ch, msg) in enumerate(entries):
             msg["t"] = t
-            for name in names:
-                row = comp.outputs[name][j]
-                msg[name] = row if isinstance(row, np.ndarray) else row.item()
+            for name, column in values:
+                msg[name] = column[j]
             self._write(ch, t, orjson.dumps(msg, option=NUMPY))
 
     def event(self, t: float, kind: str, message: str) -> None:
@@ -319,35 +329,32 @@ class RunLog:
         self._trails = [deque(maxlen=max(trail_length, 1)) for _ in range(n_vehicles)]
         self._trail_length = trail_length
         self._vehicle_diameter = max(2 * vehicle_radius, 0.3)
+        self._obstacle_templates: list[dict] | None = None
 
     def log_scene(self, t: float, positions: np.ndarray, quaternions: np.ndarray, leader: np.ndarray) -> None:
-        """One scene update: obstacles with their radii, the leader, the quadrotors and their trails."""
+        """One scene update: obstacles with their radii, the leader, the quadrotors and their trails.
+
+        The constant parts (the obstacle spheres, colours, the label pose offset) are built once; only
+        the time stamp and the vehicle states change from call to call. The bytes are those of building
+        every entity from scratch with :func:`_entity` / :func:`_sphere` / :func:`_xyz`.
+        """
         assert self._scene_ch is not None and self._tf_ch is not None
-        entities = []
-        # obstacles are repeated in every update so that a seek anywhere in the log shows them
-        for k, ob in enumerate(self._obstacles, start=1):
-            c = ob["center"]
-            entities.append(
-                _entity(
-                    t,
-                    f"obstacle{k}",
-                    spheres=[
-                        _sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
-                        _sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
-                        _sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
-                    ],
-                )
-            )
+        stamp = _stamp(t)
+        entities = [dict(template, timestamp=stamp) for template in self._obstacle_entities()]
         entities.append(_entity(t, "leader", spheres=[_sphere(leader, 0.4, (1.0, 1.0, 1.0, 0.9))]))
-        for j in range(len(positions)):
+        pos = positions.tolist()
+        quat = quaternions.tolist()
+        for j, (p, q) in enumerate(zip(pos, quat)):
             r, g, b = PALETTE[j % len(PALETTE)]
-            self._trails[j].append(_xyz(positions[j]))
+            xyz = {"x": p[0], "y": p[1], "z": p[2]}
+            self._trails[j].append(xyz)
             prims: dict[str, list] = {
-                "spheres": [_sphere(positions[j], self._vehicle_diameter, (r, g, b, 1.0))],
+                "spheres": [_sphere(p, self._vehicle_diameter, (r, g, b, 1.0))],
                 "texts": [
                     {
                         "pose": {
-                            "position": _xyz(positions[j] + np.array([0, 0, -0.5])),
+                            # p + [0, 0, -0.5] as numpy adds it (0.0 + -0.0 is 0.0)
+                            "position": {"x": p[0] + 0.0, "y": p[1] + 0.0, "z": p[2] + -0.5},
                             "orientation": IDENTITY_POSE["orientation"],
                         },
                         "billboard": True,
@@ -372,17 +379,35 @@ class RunLog:
                     }
                 ]
             entities.append(_entity(t, f"quad{j + 1}", **prims))
-            q = quaternions[j]
             # R(Q) maps world to body; the body-to-world rotation R(Q)^T is the Hamilton quaternion (q, eta).
             tf = {
-                "timestamp": _stamp(t),
+                "timestamp": stamp,
                 "parent_frame_id": "world",
                 "child_frame_id": f"quad{j + 1}",
-                "translation": _xyz(positions[j]),
-                "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
+                "translation": xyz,
+                "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
             }
             self._write(self._tf_ch, t, orjson.dumps(tf))
         self._write(self._scene_ch, t, orjson.dumps({"deletions": [], "entities": entities}))
+
+    def _obstacle_entities(self) -> list[dict]:
+        """The obstacle entities without time stamps (built on first use; obstacles do not move)."""
+        if self._obstacle_templates is None:
+            self._obstacle_templates = []
+            for k, ob in enumerate(self._obstacles, start=1):
+                c = ob["center"]
+                self._obstacle_templates.append(
+                    _entity(
+                        0.0,
+                        f"obstacle{k}",
+                        spheres=[
+                            _sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
+                            _sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
+                            _sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
+                        ],
+                    )
+                )
+        return self._obstacle_templates
 
     # --- closing ------------------------------------------------------------------------------------
     def finish(self, status: str, reason: str, t_end: float, extra: dict[str, str] | None = None) -> None:

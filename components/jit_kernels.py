@@ -1,0 +1,440 @@
+"""numba-compiled step kernels of the AFTNTSC outer and inner loops and of the plant (optional, see ``jit``).
+
+Importing this module imports numba (ImportError without it); :func:`quadfleet.components.jit.kernels`
+does that lazily. Each kernel is the scalar-loop form of the numpy step path it replaces, equation by
+equation and in the same order of operations (the numpy functions named in each docstring are the
+reference); the differences are the rounding of BLAS sums (explicit sums here), of numpy's SIMD
+``power``/``arctan`` (libm here) and ``x**3``, ``x**4`` written as products. Inputs are the components'
+buffers; states are updated in place; outputs are written into the output buffers. No allocation of
+Python objects, no exceptions: the callers check the returned status and fall back to the numpy path
+for diagnostics.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+_TWO_POW_M34 = 2.0**-0.75
+_jit = nb.njit(cache=True, nogil=True)
+_inline = nb.njit(cache=True, nogil=True, inline="always")
+
+
+# --- scalar pieces (sliding, avoidance) ----------------------------------------------------------------
+@_inline
+def _sign(x: float) -> float:
+    """np.sign: -1, 0 or 1 (NaN stays NaN)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x * 0.0
+
+
+@_inline
+def _patch(r: float, r2: float, nu: float) -> float:
+    """sliding._patch_coefficient: r^(-1/2) for r >= nu, (5/4) nu^(-1/2) - (1/4) nu^(-5/2) r^2 below."""
+    if r >= nu:
+        return r**-0.5
+    return (1.25 * nu**-0.5) - (0.25 * nu**-2.5) * r2
+
+
+@_inline
+def _fixed_time_core(e, ed, k1, k2, nu, core, rate):
+    """sliding.fixed_time_core for one row: core = k1 e|e| + k2 g_nu(e), rate = [k1 J1 + k2 Jg] e_dot."""
+    r2 = (e[0] * e[0] + e[1] * e[1]) + e[2] * e[2]
+    r = math.sqrt(r2)
+    if r >= nu:
+        c = r**-0.5
+        w2 = (0.5 * k2) * c / r2
+        inv = k1 / r
+    else:
+        c = (1.25 * nu**-0.5) - (0.25 * nu**-2.5) * r2
+        w2 = 0.5 * k2 * nu**-2.5
+        inv = k1 / max(r, 1e-300)
+    diag = k1 * r + k2 * c
+    radial = (inv - w2) * ((e[0] * ed[0] + e[1] * ed[1]) + e[2] * ed[2])
+    for i in range(3):
+        core[i] = diag * e[i]
+        rate[i] = diag * ed[i] + radial * e[i]
+
+
+@_inline
+def _phi(y: float, eps: float, c1: float, c3: float):
+    """sliding.phi for one entry: (phi, phi'), the odd cubic on |y| < eps."""
+    ay = abs(y)
+    y2 = y * y
+    if ay < eps:
+        return y * (c1 + c3 * y2), c1 + (3.0 * c3) * y2
+    a = math.atan(ay)
+    sa = math.sqrt(a)
+    return math.copysign(2.0 * sa * (1.0 + y2), y), (1.0 + 4.0 * ay * a) / sa
+
+
+@_inline
+def _dual_layer(gain, sigma, chi, h, sigma0, gamma, chi0, gain_max, sigma_max):
+    """sliding.dual_layer_step for one agent: (new gain, new sigma)."""
+    ac = abs(chi)
+    sq = math.sqrt(ac)
+    a2 = ac * ac
+    step = min((h * (sigma0 + sigma)) * (a2 * ac + sq), ac)
+    new_gain = min(max(gain - math.copysign(step, chi), 0.0), gain_max)
+    rate = (a2 * a2 + ac * sq) * (1.0 if ac > chi0 else 0.0)
+    new_sigma = min(max(sigma + (h * gamma) * rate, 0.0), sigma_max)
+    return new_gain, new_sigma
+
+
+@_inline
+def _clamped_barrier(d, r, R, clamp):
+    """avoidance.clamped_barrier for one pair: (B-hat, dB-hat/dd) at d_eff = max(d, r + clamp (R - r))."""
+    clamped = False
+    if clamp > 0.0:
+        floor = r + clamp * (R - r)
+        if d < floor:
+            clamped = True
+            d = floor
+    if not (d > r and d < R):
+        return 0.0, 0.0
+    d2 = d * d
+    base = d2 - r * r
+    B = 4.0 * (R * R - r * r) * (R * R - d2) / (base * base * base)
+    if clamped:
+        return B, 0.0
+    return B, -8.0 * d * (R * R - r * r) * (3 * R * R - r * r - 2 * d2) / ((base * base) * (base * base))
+
+
+# --- outer loop --------------------------------------------------------------------------------------------
+@_jit
+def outer_evaluate(p, v, p0, v0, a0, H, D, C, r_in, r_out, pair_w, known, pin, m_over_d, w_obs, w_rep, prm,
+                   y, n_gain, sigma, f_bar, U, rho_o, y_o, y_dot_o, n_o, sigma_o, f_bar_o, avoid_o,
+                   switch):  # fmt: skip
+    """OuterAftntsc.evaluate (regularised phi, no attraction): U and the internals outputs; switch for advance.
+
+    formation.local_errors, sliding.fixed_time_core, OuterSetup.avoidance (obstacles then vehicles, only
+    pairs inside their band), sliding.phi, sliding.reaching_smooth, the bracket of spec §2.7.
+    ``prm`` = [k1, k2, nu_e, iota1, eps_y, c1, c3, lam1, lam2, nu0, clamp, R_d, R_c].
+    """
+    k1, k2, nu, iota1, eps, c1, c3 = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
+    lam1, lam2, nu0, clamp, Rd, Rc = prm[7], prm[8], prm[9], prm[10], prm[11], prm[12]
+    n = p.shape[0]
+    n_obs = C.shape[0]
+    xi = np.empty((n, 3))
+    vi = np.empty((n, 3))
+    for j in range(n):
+        for c in range(3):
+            xi[j, c] = (p[j, c] - p0[c]) - D[j, c]
+            vi[j, c] = v[j, c] - v0[c]
+    A = np.zeros((n, 3))
+    A_dot = np.zeros((n, 3))
+    S = np.empty(3)
+    Sd = np.empty(3)
+    rel = np.empty(3)
+    relv = np.empty(3)
+    for j in range(n):
+        any_obs = False
+        S[:] = 0.0
+        Sd[:] = 0.0
+        for k in range(n_obs):
+            for c in range(3):
+                rel[c] = p[j, c] - C[k, c]
+            d = math.sqrt((rel[0] * rel[0] + rel[1] * rel[1]) + rel[2] * rel[2])
+            if d < r_out[k]:
+                B, dB = _clamped_barrier(d, r_in[k], r_out[k], clamp)
+                safe_d = d if d > 0.0 else 1.0
+                f = dB / safe_d * ((rel[0] * v[j, 0] + rel[1] * v[j, 1]) + rel[2] * v[j, 2])
+                for c in range(3):
+                    S[c] += B * rel[c]
+                    Sd[c] += B * v[j, c] + f * rel[c]
+                any_obs = True
+        if any_obs:
+            for c in range(3):
+                A[j, c] = w_obs[c] * S[c]
+                A_dot[j, c] = w_obs[c] * Sd[c]
+        any_rep = False
+        S[:] = 0.0
+        Sd[:] = 0.0
+        for i in range(n):
+            w = pair_w[j, i]
+            if w == 0.0:
+                continue
+            for c in range(3):
+                rel[c] = p[j, c] - p[i, c]
+            d = math.sqrt((rel[0] * rel[0] + rel[1] * rel[1]) + rel[2] * rel[2])
+            if d < Rc:
+                B, dB = _clamped_barrier(d, Rd, Rc, clamp)
+                for c in range(3):
+                    relv[c] = v[j, c] - v[i, c]
+                safe_d = d if d > 0.0 else 1.0
+                f = dB / safe_d * ((rel[0] * relv[0] + rel[1] * relv[1]) + rel[2] * relv[2])
+                for c in range(3):
+                    S[c] += w * (B * rel[c])
+                    Sd[c] += w * (B * relv[c] + f * rel[c])
+                any_rep = True
+        if any_rep:
+            for c in range(3):
+                A[j, c] = A[j, c] + w_rep[c] * S[c]
+                A_dot[j, c] = A_dot[j, c] + w_rep[c] * Sd[c]
+    ep = np.empty(3)
+    ev = np.empty(3)
+    core = np.empty(3)
+    beta1 = np.empty(3)
+    y_dot = np.empty(3)
+    rho = np.empty(3)
+    dphi = np.empty(3)
+    for j in range(n):
+        for c in range(3):
+            sp = 0.0
+            sv = 0.0
+            for i in range(n):
+                sp += H[j, i] * xi[i, c]
+                sv += H[j, i] * vi[i, c]
+            ep[c] = sp
+            ev[c] = sv
+        _fixed_time_core(ep, ev, k1, k2, nu, core, beta1)
+        for c in range(3):
+            y_dot[c] = (ev[c] + core[c]) - A[j, c]
+            ph, dphi[c] = _phi(y[j, c], eps, c1, c3)
+            rho[c] = y_dot[c] + iota1 * ph
+        r2 = (rho[0] * rho[0] + rho[1] * rho[1]) + rho[2] * rho[2]
+        coef = (0.25 * lam1) * r2 + (lam2 * _TWO_POW_M34) * _patch(math.sqrt(r2), r2, nu0)
+        g = n_gain[j]
+        for c in range(3):
+            sw = g * _sign(rho[c])
+            bracket = (known[j, c] - pin[j] * a0[c]) + beta1[c]
+            bracket = bracket - A_dot[j, c]
+            bracket = bracket + (iota1 * dphi[c]) * y_dot[c]
+            bracket = bracket + (sw + coef * rho[c])
+            U[j, c] = m_over_d[j] * bracket
+            switch[j, c] = sw
+            rho_o[j, c] = rho[c]
+            y_o[j, c] = y[j, c]
+            y_dot_o[j, c] = y_dot[c]
+            f_bar_o[j, c] = f_bar[j, c]
+            avoid_o[j, c] = A[j, c]
+        n_o[j] = g
+        sigma_o[j] = sigma[j]
+
+
+@_jit
+def outer_advance(prm, switch, y_dot, limited, y, n_gain, sigma, f_bar):
+    """OuterAftntsc._advance: F-bar, then n, sigma (dual layer) and y, frozen where ``limited`` (in place).
+
+    ``prm`` = [h, tau, beta, mu, sigma0, gamma, chi0, n_max, sigma_max].
+    """
+    h, tau, beta, mu, sigma0, gamma, chi0, n_max, sigma_max = (
+        prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8]
+    )  # fmt: skip
+    for j in range(y.shape[0]):
+        fb2 = 0.0
+        for c in range(3):
+            f = f_bar[j, c] + (h / tau) * (switch[j, c] - f_bar[j, c])
+            f_bar[j, c] = f
+            fb2 += f * f
+        if limited[j]:
+            continue
+        chi = n_gain[j] - math.sqrt(fb2) * (1.0 / beta) - mu
+        n_gain[j], sigma[j] = _dual_layer(n_gain[j], sigma[j], chi, h, sigma0, gamma, chi0, n_max, sigma_max)
+        for c in range(3):
+            y[j, c] = y[j, c] + h * y_dot[j, c]
+
+
+# --- inner loop --------------------------------------------------------------------------------------------
+@_jit
+def inner_step(Q, w, Qd, wd, wd_dot, inertia, gyro, prm, lump_known, a, s, b, gbar,
+               torque_o, x_o, a_o, a_dot_o, s_o, b_o, gbar_o, q_err_o):  # fmt: skip
+    """InnerAftntsc._step (regularised phi): evaluate, publish, then the dual-layer adaptation and a.
+
+    quaternion.error_rows, inner_common.desired_rate_terms, quaternion.vector_rate_rows,
+    sliding.fixed_time_core, sliding.phi, sliding.reaching_smooth, adaptation_step.
+    ``prm`` = [k3, k4, nu_q, iota2, eps_a, c1, c3, lam3, lam4, nu1, h, tau, beta, mu, b0, varpi, xi0,
+    s_max, b_max]; ``s``, ``b`` are (N, 1) columns.
+    """
+    k3, k4, nu_q, iota2, eps, c1, c3 = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
+    lam3, lam4, nu1, h, tau, beta, mu = prm[7], prm[8], prm[9], prm[10], prm[11], prm[12], prm[13]
+    b0, varpi, xi0, s_max, b_max = prm[14], prm[15], prm[16], prm[17], prm[18]
+    qe = np.empty(3)
+    we = np.empty(3)
+    ff = np.empty(3)
+    qdot = np.empty(3)
+    core = np.empty(3)
+    beta2 = np.empty(3)
+    a_dot = np.empty(3)
+    x = np.empty(3)
+    dp = np.empty(3)
+    gy = np.empty(3)
+    Rwd = np.empty(3)
+    for j in range(Q.shape[0]):
+        d0, d1, d2, de = Qd[j, 0], Qd[j, 1], Qd[j, 2], Qd[j, 3]
+        q0, q1, q2, eta = Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3]
+        # Q~ = Qd^-1 (x) Q = [eta_d q - eta q_d - q_d x q; eta_d eta + q_d . q], then eta~ >= 0
+        e0 = ((-(d0 * eta) - d1 * q2) + d2 * q1) + de * q0
+        e1 = ((d0 * q2 - d1 * eta) - d2 * q0) + de * q1
+        e2 = ((-(d0 * q1) + d1 * q0) - d2 * eta) + de * q2
+        e3 = ((d0 * q0 + d1 * q1) + d2 * q2) + de * eta
+        sg = math.copysign(1.0, e3)
+        e0 *= sg
+        e1 *= sg
+        e2 *= sg
+        e3 *= sg
+        q_err_o[j, 0] = e0
+        q_err_o[j, 1] = e1
+        q_err_o[j, 2] = e2
+        q_err_o[j, 3] = e3
+        desired = False
+        for c in range(3):
+            if wd[j, c] != 0.0 or wd_dot[j, c] != 0.0:
+                desired = True
+        if desired:
+            # R(Q~) = (eta^2 - q.q) I + 2 q q^T - 2 eta S(q)
+            tr = e3 * e3 - ((e0 * e0 + e1 * e1) + e2 * e2)
+            R00 = tr + 2.0 * e0 * e0
+            R11 = tr + 2.0 * e1 * e1
+            R22 = tr + 2.0 * e2 * e2
+            R01 = 2.0 * e0 * e1 + 2.0 * e3 * e2
+            R10 = 2.0 * e0 * e1 - 2.0 * e3 * e2
+            R02 = 2.0 * e0 * e2 - 2.0 * e3 * e1
+            R20 = 2.0 * e0 * e2 + 2.0 * e3 * e1
+            R12 = 2.0 * e1 * e2 + 2.0 * e3 * e0
+            R21 = 2.0 * e1 * e2 - 2.0 * e3 * e0
+            Rwd[0] = (R00 * wd[j, 0] + R01 * wd[j, 1]) + R02 * wd[j, 2]
+            Rwd[1] = (R10 * wd[j, 0] + R11 * wd[j, 1]) + R12 * wd[j, 2]
+            Rwd[2] = (R20 * wd[j, 0] + R21 * wd[j, 1]) + R22 * wd[j, 2]
+            for c in range(3):
+                we[c] = w[j, c] - Rwd[c]
+            ff[0] = ((R00 * wd_dot[j, 0] + R01 * wd_dot[j, 1]) + R02 * wd_dot[j, 2]) - (we[1] * Rwd[2] - we[2] * Rwd[1])
+            ff[1] = ((R10 * wd_dot[j, 0] + R11 * wd_dot[j, 1]) + R12 * wd_dot[j, 2]) - (we[2] * Rwd[0] - we[0] * Rwd[2])
+            ff[2] = ((R20 * wd_dot[j, 0] + R21 * wd_dot[j, 1]) + R22 * wd_dot[j, 2]) - (we[0] * Rwd[1] - we[1] * Rwd[0])
+        else:
+            for c in range(3):
+                we[c] = w[j, c]
+        qe[0] = e0
+        qe[1] = e1
+        qe[2] = e2
+        # q~_dot = 1/2 (eta~ I + S(q~)) w~
+        qdot[0] = (0.5 * e1 * we[2] - 0.5 * e2 * we[1]) + 0.5 * e3 * we[0]
+        qdot[1] = (-0.5 * e0 * we[2] + 0.5 * e2 * we[0]) + 0.5 * e3 * we[1]
+        qdot[2] = (0.5 * e0 * we[1] - 0.5 * e1 * we[0]) + 0.5 * e3 * we[2]
+        _fixed_time_core(qe, qdot, k3, k4, nu_q, core, beta2)
+        for c in range(3):
+            a_dot[c] = core[c] + we[c]
+            ph, dp[c] = _phi(a[j, c], eps, c1, c3)
+            x[c] = iota2 * ph + a_dot[c]
+        r2 = (x[0] * x[0] + x[1] * x[1]) + x[2] * x[2]
+        coef = (0.25 * lam3) * r2 + (lam4 * _TWO_POW_M34) * _patch(math.sqrt(r2), r2, nu1)
+        gy[0] = gyro[j, 0] * (w[j, 1] * w[j, 2])
+        gy[1] = gyro[j, 1] * (w[j, 2] * w[j, 0])
+        gy[2] = gyro[j, 2] * (w[j, 0] * w[j, 1])
+        sj = s[j, 0]
+        gb2 = 0.0
+        for c in range(3):
+            if lump_known:
+                known = -beta2[c]
+            else:
+                known = gy[c] - beta2[c]
+                if desired:
+                    known = known + ff[c]
+            sw = sj * _sign(x[c])
+            reach = sw + coef * x[c]
+            torque_o[j, c] = inertia[j, c] * ((known - reach) - (iota2 * dp[c]) * a_dot[c])
+            x_o[j, c] = x[c]
+            a_o[j, c] = a[j, c]
+            a_dot_o[j, c] = a_dot[c]
+            gbar_o[j, c] = gbar[j, c]
+            gb2 += gbar[j, c] * gbar[j, c]
+            gbar[j, c] = gbar[j, c] + (h / tau) * (sw - gbar[j, c])
+            a[j, c] = a[j, c] + h * a_dot[c]
+        s_o[j] = sj
+        b_o[j] = b[j, 0]
+        xi = sj - math.sqrt(gb2) / beta - mu
+        s[j, 0], b[j, 0] = _dual_layer(sj, b[j, 0], xi, h, b0, varpi, xi0, s_max, b_max)
+
+
+# --- plant ---------------------------------------------------------------------------------------------------
+@_inline
+def _rigid_body_rhs(z, u, torque, inv_m, inv_i, gyro, g, thrust_mode, dist_f, dist_g, out):
+    """plant.RK4Integrator._rhs: eq. (1)-(2) at the stage state z with the held inputs and disturbances.
+
+    ``u`` is U (N, 3), or T as a (N, 1) column in thrust mode; ``dist_f`` (N, 3) = d_F / m, ``dist_g``
+    (N, 3) = d_Gamma / I at the stage time.
+    """
+    for j in range(z.shape[0]):
+        q1, q2, q3, eta = z[j, 6], z[j, 7], z[j, 8], z[j, 9]
+        w1, w2, w3 = z[j, 10], z[j, 11], z[j, 12]
+        out[j, 0] = z[j, 3]
+        out[j, 1] = z[j, 4]
+        out[j, 2] = z[j, 5]
+        if thrust_mode:
+            tm = u[j, 0] * -inv_m[j]
+            b1 = 2.0 * (q1 * q3) + 2.0 * (eta * q2)
+            b2 = 2.0 * (q2 * q3) - 2.0 * (eta * q1)
+            b3 = ((-(q1 * q1) - q2 * q2) + q3 * q3) + eta * eta
+            out[j, 3] = b1 * tm + dist_f[j, 0]
+            out[j, 4] = b2 * tm + dist_f[j, 1]
+            out[j, 5] = b3 * tm + (dist_f[j, 2] + g)
+        else:
+            out[j, 3] = dist_f[j, 0] + u[j, 0] * -inv_m[j]
+            out[j, 4] = dist_f[j, 1] + u[j, 1] * -inv_m[j]
+            out[j, 5] = dist_f[j, 2] + (g + u[j, 2] * -inv_m[j])
+        out[j, 6] = (0.5 * (q2 * w3) - 0.5 * (q3 * w2)) + 0.5 * (eta * w1)
+        out[j, 7] = (-0.5 * (q1 * w3) + 0.5 * (q3 * w1)) + 0.5 * (eta * w2)
+        out[j, 8] = (0.5 * (q1 * w2) - 0.5 * (q2 * w1)) + 0.5 * (eta * w3)
+        out[j, 9] = ((-0.5 * (q1 * w1)) - 0.5 * (q2 * w2)) - 0.5 * (q3 * w3)
+        out[j, 10] = gyro[j, 0] * (w2 * w3) + (dist_g[j, 0] + torque[j, 0] * inv_i[j, 0])
+        out[j, 11] = gyro[j, 1] * (w3 * w1) + (dist_g[j, 1] + torque[j, 1] * inv_i[j, 1])
+        out[j, 12] = gyro[j, 2] * (w1 * w2) + (dist_g[j, 2] + torque[j, 2] * inv_i[j, 2])
+
+
+@_jit
+def plant_rk4(x, u, torque, inv_m, inv_i, gyro, g, thrust_mode, dist, sines, h, tol, xn):
+    """plant.RK4Integrator.step plus the health check and renormalisation of QuadrotorPlant._step.
+
+    ``dist`` (2, N, 13): d_F/m and d_Gamma/I per unit sine (``RigidBodyModel.disturbance_columns``);
+    ``sines`` (3, 2): sin(w_F t), sin(w_Gamma t) at t, t + h/2, t + h. Writes the new state into ``xn``
+    and returns 0, or returns 1 (and leaves ``xn`` before renormalisation) when a quaternion norm drifts
+    beyond ``tol`` or the state is not finite.
+    """
+    n = x.shape[0]
+    k = np.empty((4, n, 13))
+    z = np.empty((n, 13))
+    df = np.empty((3, n, 3))
+    dg = np.empty((3, n, 3))
+    for s in range(3):
+        for j in range(n):
+            for c in range(3):
+                df[s, j, c] = sines[s, 0] * dist[0, j, 3 + c] + sines[s, 1] * dist[1, j, 3 + c]
+                dg[s, j, c] = sines[s, 0] * dist[0, j, 10 + c] + sines[s, 1] * dist[1, j, 10 + c]
+    _rigid_body_rhs(x, u, torque, inv_m, inv_i, gyro, g, thrust_mode, df[0], dg[0], k[0])
+    for j in range(n):
+        for c in range(13):
+            z[j, c] = k[0, j, c] * (0.5 * h) + x[j, c]
+    _rigid_body_rhs(z, u, torque, inv_m, inv_i, gyro, g, thrust_mode, df[1], dg[1], k[1])
+    for j in range(n):
+        for c in range(13):
+            z[j, c] = k[1, j, c] * (0.5 * h) + x[j, c]
+    _rigid_body_rhs(z, u, torque, inv_m, inv_i, gyro, g, thrust_mode, df[1], dg[1], k[2])
+    for j in range(n):
+        for c in range(13):
+            z[j, c] = k[2, j, c] * h + x[j, c]
+    _rigid_body_rhs(z, u, torque, inv_m, inv_i, gyro, g, thrust_mode, df[2], dg[2], k[3])
+    h6 = h / 6.0
+    status = 0
+    for j in range(n):
+        for c in range(13):
+            xn[j, c] = (((h6 * k[0, j, c] + (2.0 * h6) * k[1, j, c]) + (2.0 * h6) * k[2, j, c]) + h6 * k[3, j, c]) + x[
+                j, c
+            ]
+            if not math.isfinite(xn[j, c]):
+                status = 1
+    if status:
+        return status
+    for j in range(n):
+        norm = math.sqrt(((xn[j, 6] * xn[j, 6] + xn[j, 7] * xn[j, 7]) + xn[j, 8] * xn[j, 8]) + xn[j, 9] * xn[j, 9])
+        if not abs(norm - 1.0) <= tol:
+            return 1
+    for j in range(n):
+        norm = math.sqrt(((xn[j, 6] * xn[j, 6] + xn[j, 7] * xn[j, 7]) + xn[j, 8] * xn[j, 8]) + xn[j, 9] * xn[j, 9])
+        for c in range(6, 10):
+            xn[j, c] = xn[j, c] / norm
+    return 0
