@@ -19,6 +19,7 @@ parameters. The FMU slave adapters in ``quadfleet.fmus`` are thin wrappers over 
 from __future__ import annotations
 
 import copy
+import types
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
@@ -227,6 +228,16 @@ class Component:
             self.inputs[k][...] = v
         for k, v in snap["outputs"].items():
             self.outputs[k][...] = v
+
+    def __deepcopy__(self, memo: dict) -> Component:
+        """Deep copy that shares module references (e.g. the optional compiled kernels) instead of
+        trying to copy them, so a component can be part of another component's snapshot."""
+        cls = type(self)
+        new = cls.__new__(cls)
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            new.__dict__[key] = value if isinstance(value, types.ModuleType) else copy.deepcopy(value, memo)
+        return new
 
     # --- helpers for subclasses -------------------------------------------------------------------
     @classmethod
