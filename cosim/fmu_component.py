@@ -331,11 +331,15 @@ class FmuComponent(Component):
                         arr[...] = v.start
                         raw[...] = v.start
                     store[v.name] = arr
+        optional = set(self.config.get("optional_inputs", ()))
         for v in table:
             if v.causality not in ("input", "output"):
                 continue
             variables.append(
-                Variable(v.name, v.causality, v.variability, v.shape, v.unit, v.start, v.description, v.dtype)
+                Variable(
+                    v.name, v.causality, v.variability, v.shape, v.unit, v.start, v.description, v.dtype,
+                    required=v.name not in optional,
+                )
             )
         self.variables = tuple(variables)
         self._by_name = {v.name: v for v in self.variables}

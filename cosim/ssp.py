@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import datetime
 import io
+import json
 import re
 import zipfile
 from dataclasses import dataclass, field
@@ -393,6 +394,7 @@ def check_ssp(path: str | Path) -> list[str]:
             return [*problems, "no ssd:System"]
         kinds: dict[tuple[str, str], tuple[str, str, str]] = {}  # (component, connector) -> kind, type, unit
         inputs: set[tuple[str, str]] = set()
+        optional: set[tuple[str, str]] = set()
         names: set[str] = set()
         with tempfile.TemporaryDirectory() as tmp:
             for comp in system.iterfind(f"{_q(SSD_NS, 'Elements')}/{_q(SSD_NS, 'Component')}"):
@@ -408,6 +410,7 @@ def check_ssp(path: str | Path) -> list[str]:
                 fmu = Path(tmp) / f"{cname}.fmu"
                 fmu.write_bytes(zf.read(source))
                 md = fmpy.read_model_description(str(fmu))
+                optional |= {(cname, name) for name in _optional_inputs(fmu)}
                 if md.fmiVersion != "2.0" or md.coSimulation is None:
                     problems.append(f"component {cname}: {source} is not an FMI 2.0 co-simulation FMU")
                 variables = {v.name: v for v in md.modelVariables}
@@ -451,9 +454,22 @@ def check_ssp(path: str | Path) -> list[str]:
         for end, count in connected.items():
             if count > 1:
                 problems.append(f"input {'.'.join(end)} is written by {count} connections")
-        for missing in sorted(inputs - set(connected)):
+        unconnected = [(c, k) for c, k in inputs - set(connected) if (c, k.split("[", 1)[0]) not in optional]
+        for missing in sorted(unconnected):
             problems.append(f"input {'.'.join(missing)} is not connected")
     return problems
+
+
+def _optional_inputs(fmu: Path) -> list[str]:
+    """Inputs the FMU's quadfleet config marks optional (unconnected, they keep their start value)."""
+    from quadfleet.fmus.adapter import CONFIG_FILE
+
+    with zipfile.ZipFile(fmu) as z:
+        try:
+            config = json.loads(z.read(f"resources/{CONFIG_FILE}"))
+        except KeyError:
+            return []
+    return list(config.get("optional_inputs", ()))
 
 
 def _check_binding(

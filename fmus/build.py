@@ -180,6 +180,8 @@ def fmu_config(
         "empty_parameters": empty,
         "feedthrough": bool(cls.FEEDTHROUGH),
         "outputs_at": cls.OUTPUTS_AT,
+        # inputs that may stay unconnected (they keep their start value): the importer marks them so
+        "optional_inputs": [v.name for v in comp.variables if v.causality == "input" and not v.required],
         "step_size": 0.001,
     }
 
