@@ -236,3 +236,70 @@ def plot_montecarlo(
     else:
         say(f"{study_dir}: no run logs (a --no-logs study?): only the convergence-time figure was drawn")
     return written
+
+
+# --- robustness sweep (``quadfleet montecarlo --sweep``) -------------------------------------------------
+#: (row key of ``sweep.json``, axis label) of the sweep figure's panels
+SWEEP_PANELS = (
+    ("mean_s", "mean T_c (s), bars min–max"),
+    ("failures", "failures (not settled + failed)"),
+    ("min_separation_m", "min separation (m)"),
+    ("min_obstacle_distance_m", "min obstacle distance (m)"),
+)
+
+
+def _level_positions(values: list[str]) -> tuple[np.ndarray, list[str] | None]:
+    """x of each level: the numbers themselves if every value is a number, else 0, 1, ... with labels."""
+    try:
+        return np.array([float(v) for v in values]), None
+    except ValueError:
+        return np.arange(len(values), dtype=float), values
+
+
+def fig_sweep(summary: dict[str, Any]) -> Figure:
+    """Each sweep metric against the swept value, one line per method (``None`` values left out)."""
+    sw = summary["sweep"]
+    values = [str(v) for v in sw["values"]]
+    x, labels = _level_positions(values)
+    methods = list(dict.fromkeys(r["method"] for r in summary["rows"]))
+    fig, axes = _figure(2, 2, height=3.0, width=10.0)
+    axes = np.asarray(axes).reshape(-1)
+    colors = _colors(len(methods))
+    for ax, (key, label) in zip(axes, SWEEP_PANELS):
+        for c, m in zip(colors, methods):
+            rows = {str(r["value"]): r for r in summary["rows"] if r["method"] == m}
+            pts = [(xi, rows[v]) for xi, v in zip(x, values) if v in rows and rows[v].get(key) is not None]
+            if not pts:
+                continue
+            xs = np.array([p[0] for p in pts])
+            ys = np.array([float(p[1][key]) for p in pts])
+            ax.plot(xs, ys, "o-", color=c, label=m)
+            if key == "mean_s":
+                lo = ys - np.array([float(p[1]["min_s"]) for p in pts])
+                hi = np.array([float(p[1]["max_s"]) for p in pts]) - ys
+                ax.errorbar(xs, ys, yerr=[lo, hi], fmt="none", ecolor=c, capsize=3, alpha=0.7)
+        if labels is not None:
+            ax.set_xticks(x, labels)
+        ax.set_xlabel(sw["key"])
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(
+        f"Robustness sweep of {sw['key']}: {sw['scenario']}, {sw['runs_per_method']} runs per method and level"
+    )
+    return fig
+
+
+def plot_sweep(sweep_dir: str | Path, outdir: str | Path | None = None) -> Path:
+    """Write ``sweep.png`` (default into ``DIR/figures``) from the sweep folder's ``sweep.json``."""
+    sweep_dir = Path(sweep_dir)
+    path = sweep_dir / "sweep.json"
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise LogFormatError(f"{sweep_dir}: no sweep.json (not a 'quadfleet montecarlo --sweep' folder)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LogFormatError(f"{path}: cannot read the sweep summary ({exc})") from None
+    outdir = Path(outdir) if outdir is not None else sweep_dir / "figures"
+    outdir.mkdir(parents=True, exist_ok=True)
+    return save(fig_sweep(summary), outdir / "sweep.png")

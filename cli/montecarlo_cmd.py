@@ -91,6 +91,13 @@ def _floats(text: str) -> tuple[float, ...]:
     show_default=True,
     help="Further δ values (m) at which T_c is also reported (comma-separated; empty for none).",
 )
+@click.option(
+    "--sweep",
+    default=None,
+    metavar="KEY=V1,V2,...",
+    help="Robustness sweep: the same study once per value, with --set KEY=Vi added; writes sweep.md/.csv/.json, "
+    "figures/sweep.png and one study folder per level (e.g. --sweep faults.links.failure_rate=0,0.1,0.5).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def montecarlo(
     scenario: str | None,
@@ -107,6 +114,7 @@ def montecarlo(
     window: float,
     attitude_threshold: float,
     extra_thresholds: str,
+    sweep: str | None,
     quiet: bool,
 ) -> None:
     """Monte Carlo study (the paper's Simulation II): Table 1 of SCENARIO (default paper-sim1).
@@ -153,6 +161,9 @@ def montecarlo(
         extra_thresholds=extra,
         keep_logs=not no_logs,
     )
+    if sweep is not None:
+        _run_sweep_command(settings, sweep, executor, workers, outdir, as_json, quiet)
+        return
     try:
         dask_address(executor)
         study = prepare_study(settings, outdir)
@@ -211,6 +222,78 @@ def montecarlo(
         click.echo(table_markdown(summary), nl=False)
     if ex["interrupted"]:
         click.echo("interrupted: the summary holds the runs that finished", err=True)
+        sys.exit(143 if received else 130)
+
+
+def _run_sweep_command(
+    settings, spec: str, executor: str, workers: int | None, outdir: str, as_json: bool, quiet: bool
+) -> None:
+    """``--sweep``: prepare every level, run all their runs in one executor, write the tables and figure."""
+    from quadfleet.analysis.montecarlo import (
+        ExecutorError,
+        classify,
+        dask_address,
+        dumps_json,
+        parse_sweep,
+        prepare_sweep,
+        run_sweep,
+        sweep_markdown,
+    )
+    from quadfleet.cli.progress import ProgressBar
+    from quadfleet.errors import ConnectionError_, ScenarioError
+
+    try:
+        key, values = parse_sweep(spec)
+        dask_address(executor)
+        prepared = prepare_sweep(settings, key, values, outdir)
+    except (ScenarioError, ConnectionError_, ExecutorError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    total = sum(len(s.tasks) for s in prepared.levels)
+    label = f"sweep {key} ({len(values)} levels x {len(settings.methods)} x {settings.runs} runs)"
+    bar = None if quiet else ProgressBar(label)
+    failed = [0]
+
+    def progress(done: int, n: int, rec: dict) -> None:
+        failed[0] += classify(rec) != "settled"
+        if bar is not None:
+            bar.update(done, n, f"{failed[0]} failed or not settled")
+
+    received: list[int] = []
+
+    def on_sigterm(signum, frame) -> None:
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm) if _main_thread() else None
+    try:
+        summary = run_sweep(prepared, executor, workers, progress)
+    except ExecutorError as exc:
+        if bar is not None:
+            bar.close()
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    if bar is not None:
+        bar.close()
+    figure = None
+    try:
+        from quadfleet.analysis.mc_plots import plot_sweep
+
+        figure = plot_sweep(prepared.outdir)
+    except ImportError as exc:  # matplotlib missing: the tables are still written
+        click.echo(f"no sweep figure: {exc}", err=True)
+    ex = summary["execution"]
+    click.echo(
+        f"{total} runs in {ex['wall_time_s']:.1f} s wall on {ex['workers']} worker(s); results in {prepared.outdir}"
+        + (f", figure {figure}" if figure else ""),
+        err=True,
+    )
+    click.echo(dumps_json(summary) if as_json else sweep_markdown(summary), nl=False)
+    if ex["interrupted"]:
+        click.echo("interrupted: the tables hold the runs that finished", err=True)
         sys.exit(143 if received else 130)
 
 

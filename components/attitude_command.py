@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from quadfleet.components import quaternion
+from quadfleet.components import quaternion, safety_filter
 
 # the inner-loop helpers moved to ``inner_common``; re-exported for existing imports
 from quadfleet.components.inner_common import (  # noqa: F401
@@ -175,6 +175,7 @@ class AttitudeCommandShaper:
         filter_omega: float = 80.0,
         filter_zeta: float = 1.0,
         filtered_attitude: bool = True,
+        safety: dict | None = None,
     ):
         if not 0.0 <= thrust_min_factor < thrust_max_factor:
             raise ValueError(
@@ -192,6 +193,15 @@ class AttitudeCommandShaper:
         self.omega = float(filter_omega)
         self.zeta = float(filter_zeta)
         self.filtered_attitude = bool(filtered_attitude)
+        # optional braking-distance safety filter on U before the limits (components/safety_filter.py):
+        # keys radius, a_brake, latency, alpha; applied only when step/initialize get positions and velocities
+        self.safety = (
+            None if safety is None else {k: float(safety[k]) for k in ("radius", "a_brake", "latency", "alpha")}
+        )
+        self._mass = np.broadcast_to(np.asarray(mass, dtype=float), (n,)).copy()
+        self._gravity = float(gravity)
+        self._pairs = ~np.eye(n, dtype=bool)
+        self.safety_active = np.zeros(n, dtype=bool)
         self.F = np.zeros((n, 4, 2))
         self.F[:, 3, 0] = 1.0
         self.Qd_raw = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
@@ -210,26 +220,38 @@ class AttitudeCommandShaper:
         """Filter rate ``Qf_dot`` (N, 4)."""
         return self.F[:, :, 1]
 
-    def _shape(self, U: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _shape(
+        self, U: np.ndarray, Q: np.ndarray, p: np.ndarray | None = None, v: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.safety is not None and p is not None:
+            s = self.safety
+            U, self.safety_active = safety_filter.filter_thrust_vector(
+                U, p, v, self._mass, self._gravity, s["radius"], s["a_brake"], s["latency"], s["alpha"], self._pairs
+            )
         U_lim, limited = limit_thrust_vector(U, self.lo, self.hi, self.tan_tilt)
+        if self.safety is not None and p is not None:
+            limited = limited | self.safety_active  # conditional integration also while the filter acts
         Qd = desired_quaternion(U_lim, self.Qd_raw)
         self.Qd_raw = Qd
         self.U_limited = U_lim
         return projected_thrust(U_lim, Q), Qd, limited
 
     def initialize(
-        self, U: np.ndarray, Q: np.ndarray
+        self, U: np.ndarray, Q: np.ndarray, p: np.ndarray | None = None, v: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Start the filter at rest on the first command: ``Qf(0) = Q_d(0)``, ``Qf'(0) = 0``."""
+        """Start the filter at rest on the first command: ``Qf(0) = Q_d(0)``, ``Qf'(0) = 0``.
+
+        ``p``, ``v`` (N, 3): follower positions and velocities for the safety filter (ignored without one).
+        """
         self.Qd_raw = np.tile([0.0, 0.0, 0.0, 1.0], (self.n_agents, 1))
-        T, Qd, limited = self._shape(U, Q)
+        T, Qd, limited = self._shape(U, Q, p, v)
         self.F = np.zeros((self.n_agents, 4, 2))
         self.F[:, :, 0] = Qd
         z = np.zeros((self.n_agents, 3))
         return T, Qd, z, z.copy(), limited
 
     def step(
-        self, U: np.ndarray, Q: np.ndarray, h: float
+        self, U: np.ndarray, Q: np.ndarray, h: float, p: np.ndarray | None = None, v: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Shape ``U`` (held over the step), advance the filter from t to t + h, return the commands.
 
@@ -237,9 +259,10 @@ class AttitudeCommandShaper:
         (``filtered_attitude``, default) or the raw extraction of this ``U`` (kept in ``Qd_raw`` either
         way); ``w_d`` (N, 3) is the filter's at ``t + h`` (the raw ``Q_d`` held over the step: exact
         discretisation), ``w_d'`` uses the step average of ``Qf''``, ``(Qf'(t + h) - Qf'(t))/h`` (see the
-        module docstring); ``limited`` is the (N,) limit mask.
+        module docstring); ``limited`` is the (N,) limit mask (including the followers whose ``U`` the safety
+        filter changed, when a filter is configured and ``p``, ``v`` are given).
         """
-        T, Qd, limited = self._shape(U, Q)
+        T, Qd, limited = self._shape(U, Q, p, v)
         if h != self._h:
             self._set_step(h)
         # one product gives [Qf(t + h), Qf'(t + h), Qf'(t + h), (Qf'(t + h) - Qf'(t))/h] per component

@@ -53,7 +53,8 @@ class OuterCcfc(Component):
 
     Parameters: the shared outer set (:func:`outer_parameter_specs`) and ``gamma0 = 15`` (1/s^2),
     ``gamma1 = 15`` (1/s). Outputs: the shared command ports plus ``avoidance`` (a_av, m/s^2) and
-    ``branch`` (0 nominal, 2 Mode C command limited).
+    ``branch`` (0 nominal, 2 Mode C command limited, 3 every link down: hover). Optional inputs
+    ``link_active`` / ``leader_link_active``: the law runs on the active graph (docs/faults.md).
     """
 
     KIND = "outer"
@@ -74,6 +75,7 @@ class OuterCcfc(Component):
     def _thrust_vector(self) -> np.ndarray:
         s, i = self._setup, self.inputs
         p, v = i["position"], i["velocity"]
+        s.apply_links(i["link_active"], i["leader_link_active"])  # the active graph (docs/faults.md)
         e_p, e_v = formation.local_errors_from_matrix(s.H, p, v, s.offsets, i["leader_position"], i["leader_velocity"])
         a_av, _ = s.avoidance_or_none(p, v)  # None: no band active, a_av = 0
         if a_av is None:
@@ -85,11 +87,11 @@ class OuterCcfc(Component):
 
     def _initialize(self, t0: float) -> None:
         limited = self._command.initialize(self._thrust_vector(), self.inputs["quaternion"], self.outputs)
-        write_limited_branch(self.outputs["branch"], limited)
+        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
 
     def _step(self, t: float, h: float) -> None:
         limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
-        write_limited_branch(self.outputs["branch"], limited)
+        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
 
 
 class InnerPd(Component):

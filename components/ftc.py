@@ -69,7 +69,8 @@ class OuterFtc(Component):
 
     Parameters: the shared outer set and ``beta_f = 2`` (surface gain), ``gamma_f = 5/3`` (exponent,
     in (1, 2)), ``k_f = 5`` (m/s^2, switching gain). Outputs: the shared command ports plus ``avoidance``,
-    ``branch`` and ``sliding`` (N, 3) = s.
+    ``branch`` and ``sliding`` (N, 3) = s. Optional inputs ``link_active`` / ``leader_link_active``: the
+    law runs on the active graph, a follower hearing nobody hovers (branch 3; docs/faults.md).
     """
 
     KIND = "outer"
@@ -101,6 +102,7 @@ class OuterFtc(Component):
     def _thrust_vector(self) -> np.ndarray:
         s, i, par = self._setup, self.inputs, self.params
         p, v = i["position"], i["velocity"]
+        s.apply_links(i["link_active"], i["leader_link_active"])  # the active graph (docs/faults.md)
         e_p, e_v = formation.local_errors_from_matrix(s.H, p, v, s.offsets, i["leader_position"], i["leader_velocity"])
         a_av, _ = s.avoidance_or_none(p, v)  # None: no band active, a_av = 0
         surf = ntsm_surface(e_p, e_v, par["beta_f"], par["gamma_f"])
@@ -114,11 +116,11 @@ class OuterFtc(Component):
 
     def _initialize(self, t0: float) -> None:
         limited = self._command.initialize(self._thrust_vector(), self.inputs["quaternion"], self.outputs)
-        write_limited_branch(self.outputs["branch"], limited)
+        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
 
     def _step(self, t: float, h: float) -> None:
         limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
-        write_limited_branch(self.outputs["branch"], limited)
+        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
 
 
 class InnerFtc(Component):

@@ -42,6 +42,7 @@ import numpy as np
 from quadfleet.components import formation, jit, sliding
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.components.outer_common import (
+    BRANCH_NO_LINK,
     CommandOutput,
     OuterSetup,
     outer_parameter_specs,
@@ -230,10 +231,11 @@ class OuterAftntsc(Component):
 
     Parameters: the shared outer-loop set (``outer_common.outer_parameter_specs``) plus
     :data:`AFTNTSC_OUTER_PARAMETERS`. Inputs: ``position``, ``velocity`` (N,3), ``quaternion`` (N,4),
-    ``leader_position``, ``leader_velocity``, ``leader_acceleration`` (3,). Outputs: the shared command
+    ``leader_position``, ``leader_velocity``, ``leader_acceleration`` (3,), and the optional
+    ``link_active`` (N,N), ``leader_link_active`` (N,) (active graph, docs/faults.md). Outputs: the shared command
     ports (``outer_common.CommandOutput``) and the internals ``rho``, ``y``, ``y_dot``, ``n_gain``,
     ``sigma``, ``switch_filtered`` (F̄), ``avoidance`` (A), ``branch`` (0 nominal, 1 singular strip,
-    2 limited), all at the sample time t of the command.
+    2 limited, 3 every link down: hover), all at the sample time t of the command.
     """
 
     KIND = "outer"
@@ -280,7 +282,7 @@ class OuterAftntsc(Component):
                 "output",
                 (n,),
                 "1",
-                "0 nominal, 1 singular strip, 2 command limited",
+                "0 nominal, 1 singular strip, 2 command limited, 3 every link down (hover)",
                 0,
                 dtype="int64",
             ),
@@ -291,11 +293,15 @@ class OuterAftntsc(Component):
         P = self.params
         s = self._setup
         n = s.n
+        s.reset_links()  # the constants below are the fixed graph's; the active graph is applied after them
+        d_bar = s.d_bar
         self._known = np.zeros((n, 3))  # d_bar g e3 (0 with lump_gravity); - b v0_dot added per step
         if not P["lump_gravity"]:
-            self._known[:, 2] = s.d_bar * s.gravity
+            self._known[:, 2] = d_bar * s.gravity
         self._pin_col = s.pinning[:, None].copy()
-        self._m_over_d = (s.mass / s.d_bar)[:, None]
+        self._m_over_d = (s.mass / d_bar)[:, None]
+        self._nominal_terms = (self._known, self._pin_col, self._m_over_d)
+        self._apply_links()
         self._attract = bool(np.any(P["attraction_weight"] > 0.0))
         self._strip = P["singular_mode"] == "strip"
         self._phi_eps = 0.0 if self._strip else P["eps_y"]
@@ -306,8 +312,10 @@ class OuterAftntsc(Component):
         if P["y_initial"] == "on_manifold":
             self.y = sliding.phi_inverse(-self.surface_terms()[0] / P["iota1"], self._phi_eps)
         U = self.evaluate()
-        limited = self._command.initialize(U, self.inputs["quaternion"], self.outputs)
+        inp = self.inputs
+        limited = self._command.initialize(U, inp["quaternion"], self.outputs, inp["position"], inp["velocity"])
         self._write_branch(limited)
+        self._mark_isolated(None)
         self._setup_kernels()
 
     def _step(self, t: float, h: float) -> None:
@@ -315,12 +323,47 @@ class OuterAftntsc(Component):
             raise ComponentError(
                 self.name, t, f"step h = {h} s exceeds the filter time constant tau = {self.params['tau']} s"
             )
-        if self._kernels is not None:
+        all_up = self._apply_links()
+        if self._kernels is not None and all_up:  # the kernels know the fixed graph only
             self._step_compiled(h)
             return
         U = self.evaluate()
-        limited = self._command.step(U, self.inputs["quaternion"], h, self.outputs)
-        self._advance(h, limited if self._write_branch(limited) else None)
+        inp = self.inputs
+        limited = self._command.step(U, inp["quaternion"], h, self.outputs, inp["position"], inp["velocity"])
+        self._advance(h, self._mark_isolated(limited if self._write_branch(limited) else None))
+
+    # --- link failures (docs/faults.md, "drop the neighbour") ------------------------------------------
+    def _apply_links(self) -> bool:
+        """Put the law on the active graph of the link inputs; True when every link is up.
+
+        ``OuterSetup.apply_links`` switches H and d_bar; here the per-follower constants of the bracket
+        follow: d_bar(t) g e3, b(t) and m/d_bar(t) (d_bar = 1 for an isolated follower, whose row is then
+        replaced by hover in :meth:`evaluate`). Every link up: the constants built at initialisation.
+        """
+        s = self._setup
+        inp = self.inputs
+        was_nominal = s.links_nominal
+        if s.apply_links(inp["link_active"], inp["leader_link_active"]):
+            if not was_nominal:
+                self._known, self._pin_col, self._m_over_d = self._nominal_terms
+            return True
+        if not s.links_changed:
+            return False  # the same outage as at the last step: the constants are those already set
+        known = np.zeros((s.n, 3))
+        if not self.params["lump_gravity"]:
+            known[:, 2] = s.d_bar * s.gravity
+        self._known = known
+        self._pin_col = s.active_pinning[:, None]
+        self._m_over_d = -s._neg_m_over_d  # m / d_bar(t), exactly
+        return False
+
+    def _mark_isolated(self, freeze: np.ndarray | None) -> np.ndarray | None:
+        """branch = 3 for followers hearing nobody; returns ``freeze`` extended by them (y, n, sigma held)."""
+        iso = self._setup.isolated
+        if iso is None:
+            return freeze
+        self.outputs["branch"][iso] = BRANCH_NO_LINK
+        return iso if freeze is None else freeze | iso
 
     # --- optional compiled step (numba, ``jit``): same law, one call for evaluate and one for advance -----
     def _setup_kernels(self) -> None:
@@ -363,7 +406,7 @@ class OuterAftntsc(Component):
             out["sigma"], out["switch_filtered"], out["avoidance"], self._k_switch,
         )  # fmt: skip
         out["branch"].fill(0)
-        limited = self._command.step(self._k_U, inp["quaternion"], h, out)
+        limited = self._command.step(self._k_U, inp["quaternion"], h, out, inp["position"], inp["velocity"])
         if not self._write_branch(limited):
             limited = self._k_none
         self._kernels.outer_advance(self._k_adv, self._k_switch, out["y_dot"], limited, y, n_gain, sigma, f_bar)
@@ -386,7 +429,7 @@ class OuterAftntsc(Component):
             a, a_dot = attraction_apf(
                 p,
                 v,
-                s.adjacency,
+                s.active_adjacency,
                 P["attraction_inner_radius"],
                 P["attraction_outer_radius"],
                 P["attraction_weight"],
@@ -442,6 +485,9 @@ class OuterAftntsc(Component):
             bracket -= A_dot
         bracket += singular
         bracket += reach
+        iso = self._setup.isolated
+        if iso is not None:  # no information: F_bar held (its input is its own value), y, n, sigma frozen
+            switch[iso] = self.f_bar[iso]
         self._switch = switch
         self._y_dot = y_dot
         out["y"][...] = y
@@ -453,7 +499,10 @@ class OuterAftntsc(Component):
             out["avoidance"].fill(0.0)
         else:
             out["avoidance"][...] = A
-        return self._m_over_d * bracket
+        U = self._m_over_d * bracket
+        if iso is not None:  # hover plus the acceleration-level part of the safety term (docs/faults.md)
+            self._setup.hover_rows(U, A_dot)
+        return U
 
     def _write_branch(self, limited: np.ndarray | None) -> bool:
         """branch = 2 where a Mode C limit is active (over the 0 / 1 written by :meth:`evaluate`).

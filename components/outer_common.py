@@ -197,6 +197,28 @@ def outer_parameter_specs() -> tuple[ParameterSpec, ...]:
             minimum=0.0,
             exclusive_minimum=True,
         ),
+        ParameterSpec(
+            "safety_filter",
+            False,
+            "",
+            "Mode C: braking-distance CBF filter on U before the limits (docs/safety.md; ignored in force)",
+            kind="bool",
+        ),
+        ParameterSpec(
+            "safety_radius", 2.0, "m", "Mode C safety filter: kept distance R", minimum=0.0, exclusive_minimum=True
+        ),
+        ParameterSpec(
+            "safety_brake",
+            8.0,
+            "m/s2",
+            "Mode C safety filter: relative braking a_b",
+            minimum=0.0,
+            exclusive_minimum=True,
+        ),
+        ParameterSpec("safety_latency", 0.1, "s", "Mode C safety filter: attitude latency tau", minimum=0.0),
+        ParameterSpec(
+            "safety_alpha", 5.0, "1/s", "Mode C safety filter: CBF rate alpha", minimum=0.0, exclusive_minimum=True
+        ),
     )
 
 
@@ -289,7 +311,8 @@ def validate_outer_parameters(name: str, params: dict[str, Any]) -> None:
 
 
 def outer_variables(n: int) -> list[Variable]:
-    """Shared outer-loop ports: the six inputs, the five command outputs, ``avoidance`` and ``branch``."""
+    """Shared outer-loop ports: the six inputs, the five command outputs, ``avoidance``, ``branch``, and the
+    two optional link inputs of :func:`link_variables`."""
     return [
         var("position", "input", (n, 3), "m", "follower positions p_j"),
         var("velocity", "input", (n, 3), "m/s", "follower velocities v_j"),
@@ -317,16 +340,55 @@ def outer_variables(n: int) -> list[Variable]:
         var("rate_desired", "output", (n, 3), "rad/s", "desired body rate w_d"),
         var("rate_desired_dot", "output", (n, 3), "rad/s2", "desired body angular acceleration w_d_dot"),
         var("avoidance", "output", (n, 3), "m/s2", "APF avoidance vector A_j / a_av,j (spec §2.3, §5)"),
-        var("branch", "output", (n,), "1", "0 nominal, 2 command limited (Mode C)", 0, dtype="int64"),
+        var(
+            "branch",
+            "output",
+            (n,),
+            "1",
+            "0 nominal, 2 command limited (Mode C), 3 every link down (hover, docs/faults.md)",
+            0,
+            dtype="int64",
+        ),
+    ] + link_variables(n)
+
+
+def link_variables(n: int) -> list[Variable]:
+    """The optional link-state inputs (docs/faults.md): unconnected they stay 1, the fixed graph."""
+    return [
+        var(
+            "link_active",
+            "input",
+            (n, n),
+            "1",
+            "1 where follower j receives neighbour i (entry j, i), 1 off the graph (components/links.py)",
+            1.0,
+            required=False,
+        ),
+        var(
+            "leader_link_active",
+            "input",
+            (n,),
+            "1",
+            "1 where follower j receives the leader, 1 for unpinned followers (components/links.py)",
+            1.0,
+            required=False,
+        ),
     ]
 
 
-def write_limited_branch(branch: np.ndarray, limited: np.ndarray | None) -> None:
-    """``branch`` = 2 where a Mode C limit is active, else 0 (``limited`` None: actuation force, none)."""
+#: branch value of a follower whose every link is down (no information: hover, docs/faults.md)
+BRANCH_NO_LINK = 3
+
+
+def write_limited_branch(branch: np.ndarray, limited: np.ndarray | None, isolated: np.ndarray | None = None) -> None:
+    """``branch`` = 2 where a Mode C limit is active, else 0 (``limited`` None: actuation force, none);
+    3 where ``isolated`` (every link of the follower down, :meth:`OuterSetup.apply_links`)."""
     if limited is None:
         branch.fill(0)
     else:
         branch[...] = np.where(limited, 2, 0)
+    if isolated is not None:
+        branch[isolated] = BRANCH_NO_LINK
 
 
 class OuterSetup:
@@ -359,6 +421,14 @@ class OuterSetup:
             self.pair_weights = self.adjacency.copy()
         self._pair_mask = self.pair_weights != 0.0
         self.H = formation.consensus_matrix(self.adjacency, self.pinning)  # spec §1.4, built once
+        # the active graph (docs/faults.md, "drop the neighbour"): the fixed graph while every link is up
+        self._nominal = (self.H, self.d_bar, self._neg_m_over_d, self._neg_mb_over_d)
+        self.active_adjacency = self.adjacency
+        self.active_pinning = self.pinning
+        self.isolated: np.ndarray | None = None  # (N,) bool, followers with every link down; None: nobody
+        self.links_nominal = True
+        self.links_changed = False  # did the last apply_links change the active graph?
+        self._last_links: tuple[np.ndarray, np.ndarray] | None = None  # the inputs the active graph is of
         k = len(self.obstacle_centers)
         self._k = k
         # distance gate: squared outer radius per (follower, point), 0 where a pair never acts
@@ -369,6 +439,73 @@ class OuterSetup:
                 np.where(self.pair_weights > 0.0, self.repulsion_outer**2, 0.0),
             ]
         )
+
+    def apply_links(self, link_active: np.ndarray, leader_link_active: np.ndarray) -> bool:
+        """Switch ``H``, ``d_bar`` and the force factors to the active graph; True when every link is up.
+
+        The active graph is rebuilt only when the link inputs differ from those it was built from
+        (:attr:`links_changed`), a few us otherwise. Active graph (docs/faults.md, "drop the
+        neighbour"): ``a_ji(t) = a_ji link_ji(t)``,
+        ``b_j(t) = b_j leader_link_j(t)``, ``H(t) = L(t) + B(t)``, ``d_bar_j(t) = sum_i a_ji(t) + b_j(t)``
+        (spec §1.4 with the time-varying weights). When every entry is 1 (the usual case, ~1.5 us to
+        check) the constants built once are used, so the results are those of the fixed graph bit for
+        bit. A follower with ``d_bar_j(t) = 0`` hears nobody: it is marked in :attr:`isolated` and its
+        force factor uses ``d_bar = 1`` (its row of ``H`` is zero, so its local errors are exactly 0);
+        the component then commands hover for it (:meth:`hover_rows`).
+        """
+        self.links_changed = False
+        if not np.count_nonzero(link_active != 1.0) and not np.count_nonzero(leader_link_active != 1.0):
+            if not self.links_nominal:
+                self.reset_links()
+                self.links_changed = True
+            return True
+        last = self._last_links
+        if (
+            not self.links_nominal
+            and last is not None
+            and not np.count_nonzero(link_active != last[0])
+            and not np.count_nonzero(leader_link_active != last[1])
+        ):
+            return False  # the same outage as at the last step: the active graph is built already
+        self._last_links = (link_active.copy(), leader_link_active.copy())
+        self.links_changed = True
+        A = self.adjacency * link_active
+        b = self.pinning * leader_link_active
+        d = A.sum(axis=1) + b
+        self.H = np.diag(d) - A  # formation.consensus_matrix, same operations
+        self.d_bar = d
+        iso = d <= 0.0
+        self.isolated = iso if iso.any() else None
+        safe = np.where(iso, 1.0, d)
+        self._neg_m_over_d = -(self.mass / safe)[:, None]
+        self._neg_mb_over_d = -(self.mass * b / safe)[:, None]
+        self.active_adjacency, self.active_pinning = A, b
+        self.links_nominal = False
+        return False
+
+    def reset_links(self) -> None:
+        """Back to the fixed graph (every link up), forgetting the last active graph built."""
+        self.H, self.d_bar, self._neg_m_over_d, self._neg_mb_over_d = self._nominal
+        self.active_adjacency, self.active_pinning = self.adjacency, self.pinning
+        self.isolated = None
+        self.links_nominal = True
+        self._last_links = None
+
+    def hover_rows(self, U: np.ndarray, a_av: np.ndarray | None) -> np.ndarray:
+        """Overwrite the isolated followers' rows of ``U`` with ``m g e3 - m a_av`` (hover plus avoidance).
+
+        A follower that receives nobody has no formation information; it holds its velocity (zero
+        commanded acceleration, gravity compensated) and keeps the sensing-based avoidance ``a_av``
+        (an acceleration, m/s^2; None = 0). No-op when :attr:`isolated` is None.
+        """
+        iso = self.isolated
+        if iso is None:
+            return U
+        U[iso] = 0.0
+        U[iso, 2] = self._mg[iso]
+        if a_av is not None:
+            U[iso] -= self._m_col[iso] * a_av[iso]
+        return U
 
     def avoidance(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """APF vector ``A_j`` and its derivative (spec §2.3 R-a), i.e. ``a_av,j`` of spec §5, (N, 3) each."""
@@ -451,7 +588,7 @@ class OuterSetup:
         U[:, 2] += self._mg
         if a_av is not None:  # None: a_av = 0 (no avoidance band active, see avoidance_or_none)
             U -= self._m_col * a_av
-        return U
+        return self.hover_rows(U, a_av)
 
 
 class CommandOutput:
@@ -478,17 +615,33 @@ class CommandOutput:
                 filter_omega=params["command_filter_omega"],
                 filter_zeta=params["command_filter_zeta"],
                 filtered_attitude=params["command_attitude"] == "filtered",
+                safety={
+                    "radius": params["safety_radius"],
+                    "a_brake": params["safety_brake"],
+                    "latency": params["safety_latency"],
+                    "alpha": params["safety_alpha"],
+                }
+                if params["safety_filter"]
+                else None,
             )
 
-    def _write(self, out: dict[str, np.ndarray], U: np.ndarray, Q: np.ndarray, h: float | None) -> np.ndarray | None:
+    def _write(
+        self,
+        out: dict[str, np.ndarray],
+        U: np.ndarray,
+        Q: np.ndarray,
+        h: float | None,
+        p: np.ndarray | None = None,
+        v: np.ndarray | None = None,
+    ) -> np.ndarray | None:
         if self.shaper is None:
             out["thrust_vector"][...] = U
             np.sqrt(vecdot(U, U), out=out["thrust"])
             return None
         if h is None:
-            T, Qd, wd, wd_dot, limited = self.shaper.initialize(U, Q)
+            T, Qd, wd, wd_dot, limited = self.shaper.initialize(U, Q, p, v)
         else:
-            T, Qd, wd, wd_dot, limited = self.shaper.step(U, Q, h)
+            T, Qd, wd, wd_dot, limited = self.shaper.step(U, Q, h, p, v)
         out["thrust_vector"][...] = self.shaper.U_limited
         out["thrust"][...] = T
         out["attitude_desired"][...] = Qd
@@ -496,17 +649,33 @@ class CommandOutput:
         out["rate_desired_dot"][...] = wd_dot
         return limited
 
-    def initialize(self, U: np.ndarray, Q: np.ndarray, outputs: dict[str, np.ndarray]) -> np.ndarray | None:
+    def initialize(
+        self,
+        U: np.ndarray,
+        Q: np.ndarray,
+        outputs: dict[str, np.ndarray],
+        position: np.ndarray | None = None,
+        velocity: np.ndarray | None = None,
+    ) -> np.ndarray | None:
         """Write the outputs at t0 (filter started at rest on ``Q_d(0)``); return the (N,) limit mask.
 
-        The mask is None in actuation ``force`` (nothing is ever limited).
+        The mask is None in actuation ``force`` (nothing is ever limited). ``position``, ``velocity``
+        (N, 3) feed the optional Mode C safety filter (``safety_filter``); without them it is not applied.
         """
         if self.shaper is None:
             outputs["attitude_desired"][...] = [0.0, 0.0, 0.0, 1.0]
             outputs["rate_desired"][...] = 0.0
             outputs["rate_desired_dot"][...] = 0.0
-        return self._write(outputs, U, Q, None)
+        return self._write(outputs, U, Q, None, position, velocity)
 
-    def step(self, U: np.ndarray, Q: np.ndarray, h: float, outputs: dict[str, np.ndarray]) -> np.ndarray | None:
+    def step(
+        self,
+        U: np.ndarray,
+        Q: np.ndarray,
+        h: float,
+        outputs: dict[str, np.ndarray],
+        position: np.ndarray | None = None,
+        velocity: np.ndarray | None = None,
+    ) -> np.ndarray | None:
         """Write the outputs for ``U`` held over the step of size ``h``; return the (N,) limit mask (or None)."""
-        return self._write(outputs, U, Q, h)
+        return self._write(outputs, U, Q, h, position, velocity)

@@ -44,6 +44,10 @@ LEADER_INPUTS = ("leader_position", "leader_velocity", "leader_acceleration")
 OWN_INPUTS = ("position", "velocity", "quaternion")
 #: fleet input -> the adapter input that carries the sensed vehicles' rows of it
 SENSED_INPUTS = {"position": "neighbour_position", "velocity": "neighbour_velocity"}
+#: the fleet loops' optional link-state inputs (docs/faults.md). Not exposed here: the fault models are
+#: wired in the fleet layout only (``cosim.builder.build_system``), so the private fleet instance keeps
+#: their start value 1 (the fixed graph) and the adapter's ports stay the information pattern above.
+LINK_INPUTS = ("link_active", "leader_link_active")
 
 VEHICLE_PARAMETER = ParameterSpec(
     "vehicle", 1, "1", "follower j whose outer loop this is (1-based)", kind="int", minimum=1
@@ -68,7 +72,8 @@ class VehicleOuter(Component):
     Parameters: every parameter of ``FLEET_CLASS`` (fleet-sized, as for the fleet layout) plus ``vehicle``.
     Inputs: ``position``, ``velocity`` (1, 3), ``quaternion`` (1, 4); ``neighbour_position``,
     ``neighbour_velocity`` (M, 3) for :func:`sensed_vehicles` (absent if M = 0); ``leader_position``,
-    ``leader_velocity``, ``leader_acceleration`` (3,) only if the follower is pinned. Outputs: those of
+    ``leader_velocity``, ``leader_acceleration`` (3,) only if the follower is pinned (the fleet loops'
+    optional link inputs are not exposed: :data:`LINK_INPUTS`). Outputs: those of
     ``FLEET_CLASS``, row j, shape (1, ...).
     """
 
@@ -101,6 +106,8 @@ class VehicleOuter(Component):
         for v in fleet.variables:
             if v.causality == "input":
                 if v.name in LEADER_INPUTS and not self._pinned:
+                    continue
+                if v.name in LINK_INPUTS:
                     continue
                 if v.name in OWN_INPUTS:
                     variables.append(_row_variable(v, j, "follower j's own"))
@@ -149,7 +156,15 @@ class VehicleOuter(Component):
 def _row_variable(v: Variable, j: int, what: str) -> Variable:
     start = None if v.start is None else np.broadcast_to(np.asarray(v.start), v.shape)[j : j + 1].copy()
     return Variable(
-        v.name, v.causality, v.variability, (1, *v.shape[1:]), v.unit, start, f"{what} {v.description}", v.dtype
+        v.name,
+        v.causality,
+        v.variability,
+        (1, *v.shape[1:]),
+        v.unit,
+        start,
+        f"{what} {v.description}",
+        v.dtype,
+        v.required,
     )
 
 

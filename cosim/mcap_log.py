@@ -331,8 +331,19 @@ class RunLog:
         self._vehicle_diameter = max(2 * vehicle_radius, 0.3)
         self._obstacle_templates: list[dict] | None = None
 
-    def log_scene(self, t: float, positions: np.ndarray, quaternions: np.ndarray, leader: np.ndarray) -> None:
+    def log_scene(
+        self,
+        t: float,
+        positions: np.ndarray,
+        quaternions: np.ndarray,
+        leader: np.ndarray,
+        links: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
         """One scene update: obstacles with their radii, the leader, the quadrotors and their trails.
+
+        ``links`` (optional, with a link-failure model): the active graph ``(adjacency * link_active,
+        pinning * leader_link_active)``, (N, N) and (N,); its edges (and the leader links) are drawn as
+        one LINE_LIST entity ``links`` (docs/faults.md). Without it the scene is unchanged, byte for byte.
 
         The constant parts (the obstacle spheres, colours, the label pose offset) are built once; only
         the time stamp and the vehicle states change from call to call. The bytes are those of building
@@ -388,6 +399,8 @@ class RunLog:
                 "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
             }
             self._write(self._tf_ch, t, orjson.dumps(tf))
+        if links is not None:
+            entities.append(_links_entity(t, pos, leader, *links))
         self._write(self._scene_ch, t, orjson.dumps({"deletions": [], "entities": entities}))
 
     def _obstacle_entities(self) -> list[dict]:
@@ -420,3 +433,26 @@ class RunLog:
         self.writer.finish()
         self._fh.close()
         self.finished = True
+
+
+def _links_entity(t: float, pos: list, leader: np.ndarray, active: np.ndarray, leader_active: np.ndarray) -> dict:
+    """The active communication graph as a LINE_LIST (type 2): one segment per active undirected edge
+    (i < j, either direction active) and per active leader link (leader to follower)."""
+    xyz = lambda p: {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+    up = (np.asarray(active) > 0.0) | (np.asarray(active).T > 0.0)
+    points = []
+    for i, j in zip(*np.nonzero(np.triu(up, 1))):
+        points += [xyz(pos[i]), xyz(pos[j])]
+    for j in np.flatnonzero(np.asarray(leader_active) > 0.0):
+        points += [xyz(leader), xyz(pos[j])]
+    line = {
+        "type": 2,
+        "pose": IDENTITY_POSE,
+        "thickness": 1.5,
+        "scale_invariant": True,
+        "points": points,
+        "color": {"r": 0.6, "g": 0.9, "b": 1.0, "a": 0.7},
+        "colors": [],
+        "indices": [],
+    }
+    return _entity(t, "links", lines=[line])

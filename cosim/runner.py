@@ -178,7 +178,21 @@ def run_scenario(
         for name in logged:
             if not sample_at_start[name]:
                 log.log_signals(name, 0.0)
-        log.log_scene(0.0, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"])
+        net = comps.get("links")  # the link-failure model, if any: draw the active graph in the scene
+
+        def active_links() -> tuple[np.ndarray, np.ndarray] | None:
+            if net is None:
+                return None
+            o, par = net.outputs, net.params
+            return par["adjacency"] * o["link_active"], par["pinning"] * o["leader_link_active"]
+
+        log.log_scene(
+            0.0,
+            plant.outputs["position"],
+            plant.outputs["quaternion"],
+            leader.outputs["leader_position"],
+            active_links(),
+        )
         monitor.check(0.0, plant.outputs["position"])
         progress_every = max(1, n_steps // 200)
 
@@ -197,7 +211,11 @@ def run_scenario(
             monitor.check(t, plant.outputs["position"])
             if k % scene_every == 0:
                 log.log_scene(
-                    t, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"]
+                    t,
+                    plant.outputs["position"],
+                    plant.outputs["quaternion"],
+                    leader.outputs["leader_position"],
+                    active_links(),
                 )
             if progress is not None and (k % progress_every == 0 or k == n_steps):
                 progress(k, n_steps)

@@ -311,3 +311,75 @@ def test_plot_montecarlo_without_logs_or_summary(tmp_path):
     assert res.exit_code == 2 and "summary.json" in res.stderr
     res = CliRunner().invoke(main, ["plot"])
     assert res.exit_code == 2
+
+
+# --- robustness sweep -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "spec, text",
+    [
+        ("faults.links.failure_rate", "KEY=V1"),
+        ("=0,1", "KEY=V1"),
+        ("faults.links.failure_rate=", "KEY=V1"),
+        ("faults.links.failure_rate=0,,1", "empty value"),
+        ("faults.links.failure_rate=0,0", "twice"),
+        ("method=ccfc,ftc", "--methods"),
+    ],
+)
+def test_bad_sweep_spec(spec, text):
+    with pytest.raises(mc.ScenarioError, match=text):
+        mc.parse_sweep(spec)
+
+
+def test_parse_sweep():
+    assert mc.parse_sweep(" faults.links.failure_rate = 0, 0.1 ,1") == ("faults.links.failure_rate", ("0", "0.1", "1"))
+
+
+def test_bad_sweep_value_exits_2_and_writes_nothing(tmp_path):
+    res = cli(
+        "--runs", "1", "--methods", "ccfc", "--sweep", "faults.links.failure_rate=0,-1", "-q", "-o", tmp_path / "s"
+    )
+    assert res.exit_code == 2 and "failure_rate" in res.stderr
+    assert not (tmp_path / "s").exists()
+
+
+def test_tiny_sweep(tmp_path):
+    """2 levels x 2 runs x 1 method, 1 s: level files as a plain study's, the sweep table from them."""
+    out = tmp_path / "sweep"
+    key = "faults.links.failure_rate"
+    args = ("--runs", "2", "--methods", "ccfc", "--set", "duration=1", "--window", "1", "--threshold", "10")
+    res = cli(*args, "--sweep", f"{key}=0,4", "--workers", "2", "-q", "--json", "-o", out)
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary == json.loads((out / "sweep.json").read_text())
+    assert summary["sweep"]["key"] == key and summary["sweep"]["values"] == ["0", "4"]
+    assert [r["value"] for r in summary["rows"]] == ["0", "4"]
+    for k, (value, row) in enumerate(zip(("0", "4"), summary["rows"])):
+        level = json.loads((out / f"level-{k + 1:02d}" / "summary.json").read_text())
+        assert level["study"]["overrides"][-1] == f"{key}={value}"
+        assert row["method"] == "ccfc" and row["runs"] == 2
+        (table,) = level["table"]
+        assert {c: row[c] for c in table} == table  # the level's Table 1 row, unchanged
+        seps = [r["min_separation"]["value_m"] for r in level["runs"]]
+        obs = [r["min_obstacle_distance"]["value_m"] for r in level["runs"]]
+        assert row["min_separation_m"] == min(seps) and row["min_obstacle_distance_m"] == min(obs)
+        assert [r["index"] for r in level["runs"]] == [0, 1]
+        for name in TABLE_FILES:
+            assert (out / f"level-{k + 1:02d}" / name).is_file()
+    # the same initial states at every level; the links model only at the faulty level
+    s1, s2 = (json.loads((out / f"level-0{k}" / "samples.json").read_text()) for k in (1, 2))
+    assert s1 == s2
+    from quadfleet.analysis.logreader import read_log
+
+    topics = [set(read_log(out / f"level-0{k}" / "runs" / "ccfc-001.mcap", {}).topics) for k in (1, 2)]
+    assert "/signals/links" not in topics[0] and "/signals/links" in topics[1]
+    # failure_rate 0 is the fault-free study: identical measurements to a plain study
+    plain = cli(*args, "--workers", "1", "-q", "--json", "-o", tmp_path / "plain")
+    assert plain.exit_code == 0
+    assert json.loads(plain.stdout)["table"] == json.loads((out / "level-01" / "summary.json").read_text())["table"]
+    csv_lines = (out / "sweep.csv").read_text().splitlines()
+    assert csv_lines[0].split(",") == list(mc.SWEEP_COLUMNS) and len(csv_lines) == 3
+    assert "| 4 | ccfc | 2 |" in (out / "sweep.md").read_text()
+    png = out / "figures" / "sweep.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
