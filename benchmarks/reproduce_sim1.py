@@ -57,17 +57,22 @@ def main() -> None:
         else:
             res = run_scenario(sc, log, handle_signals=False)
             status = f"{res.status}, {res.t_end:.1f} s simulated in {res.wall_time:.1f} s wall"
-        run = load_run(log, extra={"/signals/plant": ("quaternion",), "/signals/outer": ("n_gain",),
-                                   "/signals/inner": ("s_gain",)})
+        run = load_run(
+            log, extra={"/signals/plant": ("quaternion",), "/signals/outer": ("n_gain",), "/signals/inner": ("s_gain",)}
+        )
         rep = analyze_run(run)
         err = global_error(run.formation_error_norm)
         print(f"== {name} ({sc['method']}, {sc['actuation']}): {status}")
-        print(f"  T_c(0.1 m) {rep['convergence_time_s']}  T_q(0.01) {rep['attitude_convergence_time_s']}  "
-              f"steady residual {rep['steady_residual_m']}")
+        print(
+            f"  T_c(0.1 m) {rep['convergence_time_s']}  T_q(0.01) {rep['attitude_convergence_time_s']}  "
+            f"steady residual {rep['steady_residual_m']}"
+        )
         ms, mo = rep["min_separation"], rep["min_obstacle_distance"]
-        print(f"  min separation {ms['value_m']:.3f} m pair {ms['pair']} at {ms['time_s']:.3f} s; "
-              f"min obstacle distance {mo['value_m']:.3f} m follower {mo['follower']} obstacle {mo['obstacle']} "
-              f"at {mo['time_s']:.3f} s")
+        print(
+            f"  min separation {ms['value_m']:.3f} m pair {ms['pair']} at {ms['time_s']:.3f} s; "
+            f"min obstacle distance {mo['value_m']:.3f} m follower {mo['follower']} obstacle {mo['obstacle']} "
+            f"at {mo['time_s']:.3f} s"
+        )
         outer_r = np.array([o["outer_radius"] for o in run.obstacles])
         evs = encounters(run.t, run.positions, run.obstacle_centers, outer_r)
         next_start = [e[1] for e in evs[1:]] + [float(run.t[-1])]
@@ -78,13 +83,17 @@ def main() -> None:
             rt_s = f"{rt:.2f} s" if rt is not None else "does not re-form"
             after = (run.t > t_out + (rt or 0) + 0.5) & (run.t <= nxt)
             resid = f"{err[after].max():.2e} m" if after.any() else "-"
-            print(f"  obstacle {k}: band entered {t_in:.2f} s, left {t_out:.2f} s, peak formation error "
-                  f"{peak:.3f} m; re-forms {rt_s} after leaving; residual until next event {resid}")
+            print(
+                f"  obstacle {k}: band entered {t_in:.2f} s, left {t_out:.2f} s, peak formation error "
+                f"{peak:.3f} m; re-forms {rt_s} after leaving; residual until next event {resid}"
+            )
         q = run.log.series["/signals/plant"]["quaternion"]
         norms = np.sqrt((q * q).sum(-1))
         print(f"  quaternion norm: max |‖Q‖ - 1| = {np.abs(norms - 1).max():.2e}; any NaN: {bool(np.isnan(q).any())}")
-        print(f"  peaks: thrust {rep['peak_thrust_N']}, after T_c {rep['peak_thrust_N_after_convergence']}; "
-              f"torque {rep['peak_torque_Nm']}, after T_c {rep['peak_torque_Nm_after_convergence']}")
+        print(
+            f"  peaks: thrust {rep['peak_thrust_N']}, after T_c {rep['peak_thrust_N_after_convergence']}; "
+            f"torque {rep['peak_torque_Nm']}, after T_c {rep['peak_torque_Nm_after_convergence']}"
+        )
         gains = []
         for topic, field in (("/signals/outer", "n_gain"), ("/signals/inner", "s_gain")):
             ser = run.log.series.get(topic)

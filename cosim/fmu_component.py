@@ -337,7 +337,14 @@ class FmuComponent(Component):
                 continue
             variables.append(
                 Variable(
-                    v.name, v.causality, v.variability, v.shape, v.unit, v.start, v.description, v.dtype,
+                    v.name,
+                    v.causality,
+                    v.variability,
+                    v.shape,
+                    v.unit,
+                    v.start,
+                    v.description,
+                    v.dtype,
                     required=v.name not in optional,
                 )
             )

@@ -48,8 +48,15 @@ def _run(tmp_path, name, overrides):
 
 def test_measurement_noise_and_saturation_in_the_log(tmp_path):
     out = _run(tmp_path, "f", ["faults.sensing.position_noise=0.02", "faults.actuation.thrust_max=20.0"])
-    log = read_log(out, {"/signals/plant": ("position",), "/signals/sensor": ("position",),
-                         "/signals/actuators": ("thrust_vector",), "/signals/outer": ("thrust_vector",)})
+    log = read_log(
+        out,
+        {
+            "/signals/plant": ("position",),
+            "/signals/sensor": ("position",),
+            "/signals/actuators": ("thrust_vector",),
+            "/signals/outer": ("thrust_vector",),
+        },
+    )
     true_p = log.series["/signals/plant"]
     meas = log.series["/signals/sensor"]
     # the sensor's sample at t_k is the plant state at t_k plus noise
@@ -62,8 +69,11 @@ def test_measurement_noise_and_saturation_in_the_log(tmp_path):
 
 
 def test_faults_on_are_deterministic(tmp_path):
-    ov = ["faults.sensing.position_noise=0.02", "faults.sensing.attitude_noise=0.001",
-          "faults.actuation.motor_time_constant=0.02"]
+    ov = [
+        "faults.sensing.position_noise=0.02",
+        "faults.sensing.attitude_noise=0.001",
+        "faults.actuation.motor_time_constant=0.02",
+    ]
     a = hashlib.sha256(_run(tmp_path, "a", ov).read_bytes()).hexdigest()
     b = hashlib.sha256(_run(tmp_path, "b", ov).read_bytes()).hexdigest()
     assert a == b
