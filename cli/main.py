@@ -107,10 +107,12 @@ from quadfleet.cli.analyze_cmd import analyze  # noqa: E402
 from quadfleet.cli.fmu_cmd import export_fmus  # noqa: E402
 from quadfleet.cli.montecarlo_cmd import montecarlo  # noqa: E402
 from quadfleet.cli.plot_cmd import plot  # noqa: E402
+from quadfleet.cli.scenario_grid import grid  # noqa: E402
 from quadfleet.cli.ssp_cmd import export_ssp  # noqa: E402
 
 for _command in (analyze, plot, montecarlo, export_fmus, export_ssp):
     main.add_command(_command)
+scenario.add_command(grid)
 
 
 def entry() -> None:
@@ -130,4 +132,3 @@ def entry() -> None:
         sys.stderr.flush()
         os._exit(code)
     sys.exit(code)
-

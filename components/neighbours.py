@@ -15,10 +15,14 @@ results equal the dense ones up to the order of summation (a few ulps of the lar
 
 :func:`consensus_matrix_sparse` and :func:`local_errors_sparse` are the CSR form of the consensus matrix
 H = L + B of spec §1.4 and of the local errors ``(e_p, e_v) = (H xi, H (v - v0))`` of spec §2.1, O(edges)
-per product instead of O(N^2) (docs/scaling.md: 34 us dense vs 7 us sparse per product at N = 384).
+per product instead of O(N^2) (docs/scaling.md: 32 us dense vs 8 us CSR per product at N = 384, but
+0.7 vs 3 us at N = 6).
 
 :func:`avoidance_sparse` is the whole APF (obstacles + repulsion) in that form, the drop-in for the outer
-loops' avoidance at large N (docs/scaling.md, "Switching the controllers").
+loops' avoidance at large N (docs/scaling.md, appendix: the prepared patch).
+
+:func:`neighbour_lists` gives the same pairs as CSR neighbour lists for compiled per-agent loops, and
+:class:`VerletLists` keeps such lists at a radius plus a skin across steps (rebuilt when needed).
 
 :func:`closest_pair` is the O(N) form of the runner's vehicle-vehicle contact check.
 """
@@ -52,9 +56,9 @@ def _triu(n: int) -> tuple[np.ndarray, np.ndarray]:
 def close_pairs(positions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """Index arrays (a, b), a < b, of every pair of rows of ``positions`` (N, 3) within ``radius``.
 
-    May include a few pairs slightly farther than ``radius`` (up to a relative ``SEARCH_SLACK``, and for
-    N <= ``BRUTE_FORCE_MAX`` any pair within it by a squared-distance test): callers filter with their own
-    exact distances. Order unspecified.
+    May include pairs slightly farther than ``radius`` (up to a relative ``SEARCH_SLACK``): callers filter
+    with their own exact distances. Order unspecified. Up to ``BRUTE_FORCE_MAX`` rows the pairs come from
+    a squared-distance test over all pairs, above from a k-d tree.
     """
     n = len(positions)
     if n < 2:
@@ -68,6 +72,58 @@ def close_pairs(positions: np.ndarray, radius: float) -> tuple[np.ndarray, np.nd
         return a[keep], b[keep]
     pairs = cKDTree(positions).query_pairs(reach, output_type="ndarray")
     return pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
+
+
+def neighbour_lists(positions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate neighbours of every row as CSR (indptr (N + 1,), indices), both directions, ascending.
+
+    Row j lists every i != j with |p_j - p_i| <= ``radius`` (plus the near misses of :func:`close_pairs`)
+    in increasing i. A loop ``for i in indices[indptr[j]:indptr[j + 1]]`` that skips pairs at or beyond
+    the radius therefore visits the contributing pairs in the same order as ``for i in range(N)``: the
+    form the compiled all-pairs kernels can use without changing a single rounding (docs/scaling.md).
+    """
+    n = len(positions)
+    a, b = close_pairs(positions, radius)
+    rows = np.concatenate([a, b]).astype(np.int64)
+    cols = np.concatenate([b, a]).astype(np.int64)
+    order = np.argsort(rows * n + cols, kind="stable")
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    return indptr, cols[order]
+
+
+class VerletLists:
+    """:func:`neighbour_lists` at ``radius + skin``, rebuilt only when some row has moved more than skin / 2.
+
+    Between rebuilds the lists stay a superset of the pairs within ``radius``: a pair closer than
+    ``radius`` now was closer than ``radius + skin`` at the last build, since neither member moved more
+    than skin / 2 (checked on every call against the positions of the build). The lists hold more
+    candidates than a fresh search, never fewer, so a loop that skips pairs beyond the radius gives the
+    same result whatever the history: the cache changes the cost, never the values, and is no part of a
+    component's state. At 1 ms steps and a few m/s a 0.5 m skin rebuilds every ~75 steps (docs/scaling.md).
+    """
+
+    def __init__(self, radius: float, skin: float):
+        if not (radius > 0.0 and skin > 0.0):
+            raise ValueError(f"radius {radius} and skin {skin} must be > 0")
+        self.radius = float(radius)
+        self.skin = float(skin)
+        self._limit2 = (0.5 * self.skin) ** 2
+        self._ref: np.ndarray | None = None
+        self._lists: tuple[np.ndarray, np.ndarray] | None = None
+        self.rebuilds = 0
+
+    def lists(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(indptr, indices) as :func:`neighbour_lists`, valid for ``positions`` (N, 3)."""
+        ref = self._ref
+        if ref is not None and ref.shape == positions.shape:
+            moved = positions - ref
+            if np.add.reduce(moved * moved, -1).max(initial=0.0) <= self._limit2:
+                return self._lists
+        self._ref = np.array(positions, dtype=float)
+        self._lists = neighbour_lists(self._ref, self.radius + self.skin)
+        self.rebuilds += 1
+        return self._lists
 
 
 def _row_sums(n: int, a: np.ndarray, b: np.ndarray, x_ab: np.ndarray, x_ba: np.ndarray) -> np.ndarray:
