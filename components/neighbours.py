@@ -33,6 +33,7 @@ import numpy as np
 import scipy.sparse
 from scipy.spatial import cKDTree
 
+from quadfleet.components import formation
 from quadfleet.components.avoidance import clamped_barrier, obstacle_apf
 
 #: below this many agents the pairs come from a cached upper-triangle index list (a broadcast over the
@@ -271,15 +272,5 @@ def consensus_matrix_sparse(adjacency: np.ndarray, pinning: np.ndarray) -> scipy
     return H
 
 
-def local_errors_sparse(
-    H: scipy.sparse.csr_array,
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    offsets: np.ndarray,
-    leader_position: np.ndarray,
-    leader_velocity: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(e_p, e_v) = (H xi, H (v - v0)), xi = p - p0 - D (spec §2.1), for ``H = consensus_matrix_sparse(...)``."""
-    xi = positions - leader_position
-    xi -= offsets
-    return H @ xi, H @ (velocities - leader_velocity)
+#: (e_p, e_v) for a CSR ``H``: the dense step-path form works unchanged (``H @ x`` is the same operation)
+local_errors_sparse = formation.local_errors_from_matrix
