@@ -874,22 +874,7 @@ def run_study(
 
 
 # --- robustness sweep: the same study at several values of one scenario key -----------------------------
-SWEEP_COLUMNS = (
-    "key",
-    "value",
-    "method",
-    "runs",
-    "n",
-    "mean_s",
-    "variance_s2",
-    "min_s",
-    "max_s",
-    "failures",
-    "not_settled",
-    "failed_runs",
-    "min_separation_m",
-    "min_obstacle_distance_m",
-)
+SWEEP_COLUMNS = ("key", "value", *TABLE_COLUMNS, "min_separation_m", "min_obstacle_distance_m")
 
 
 @dataclass
