@@ -182,25 +182,7 @@ def montecarlo(
         if bar is not None:
             bar.update(done, n, f"{counts['failed']} failed, {counts['not_settled']} not settled")
 
-    received: list[int] = []
-
-    def on_sigterm(signum, frame) -> None:
-        received.append(signum)
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_sigterm) if _main_thread() else None
-    try:
-        summary = run_study(study, executor, workers, progress)
-    except ExecutorError as exc:
-        if bar is not None:
-            bar.close()
-        fail(exc)
-        return
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-    if bar is not None:
-        bar.close()
+    summary, sigterm = _run_interruptible(lambda: run_study(study, executor, workers, progress), bar)
 
     for r in summary["runs"]:
         if r["outcome"] == "failed":
@@ -222,7 +204,7 @@ def montecarlo(
         click.echo(table_markdown(summary), nl=False)
     if ex["interrupted"]:
         click.echo("interrupted: the summary holds the runs that finished", err=True)
-        sys.exit(143 if received else 130)
+        sys.exit(143 if sigterm else 130)
 
 
 def _run_sweep_command(
@@ -259,25 +241,7 @@ def _run_sweep_command(
         if bar is not None:
             bar.update(done, n, f"{failed[0]} failed or not settled")
 
-    received: list[int] = []
-
-    def on_sigterm(signum, frame) -> None:
-        received.append(signum)
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_sigterm) if _main_thread() else None
-    try:
-        summary = run_sweep(prepared, executor, workers, progress)
-    except ExecutorError as exc:
-        if bar is not None:
-            bar.close()
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(2)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-    if bar is not None:
-        bar.close()
+    summary, sigterm = _run_interruptible(lambda: run_sweep(prepared, executor, workers, progress), bar)
     figure = None
     try:
         from quadfleet.analysis.mc_plots import plot_sweep
@@ -294,7 +258,37 @@ def _run_sweep_command(
     click.echo(dumps_json(summary) if as_json else sweep_markdown(summary), nl=False)
     if ex["interrupted"]:
         click.echo("interrupted: the tables hold the runs that finished", err=True)
-        sys.exit(143 if received else 130)
+        sys.exit(143 if sigterm else 130)
+
+
+def _run_interruptible(run, bar) -> tuple[dict, bool]:
+    """Run a study with SIGTERM turned into the same clean interrupt as Ctrl-C (the finished runs are kept).
+
+    Returns the summary and whether SIGTERM (rather than SIGINT) stopped it; an executor failure is bad
+    input (exit 2). The progress bar is closed on every path.
+    """
+    from quadfleet.analysis.montecarlo import ExecutorError
+
+    received: list[int] = []
+
+    def on_sigterm(signum, frame) -> None:
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm) if _main_thread() else None
+    try:
+        summary = run()
+    except ExecutorError as exc:
+        if bar is not None:
+            bar.close()
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    if bar is not None:
+        bar.close()
+    return summary, bool(received)
 
 
 def _main_thread() -> bool:
