@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import quadfleet
+from quadfleet.components import jit
 from quadfleet.cosim.builder import build_system, internals, resolved_scenario
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.mcap_log import RunLog
@@ -55,6 +56,7 @@ def software_versions() -> dict[str, str]:
         "mcap": getattr(mcap, "__version__", "unknown"),
         "orjson": orjson.__version__,
         "python": sys.version.split()[0],
+        "native_step_path": jit.describe(),
     }
 
 

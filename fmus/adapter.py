@@ -127,6 +127,8 @@ def load_component_class(resources: str, target: str) -> tuple[type, Any]:
         if not origin.startswith(root + os.sep):
             raise ImportError(f"the bundled quadfleet package was not found in {root} (got {origin or 'nothing'})")
         errors = importlib.import_module("quadfleet.errors")
+        # the numpy reference path: a kernel cache in a fresh extraction folder is never found again
+        importlib.import_module("quadfleet.components.jit").use_numpy_path()
         cls = getattr(importlib.import_module(module_name), class_name)
     finally:
         sys.path.remove(root)

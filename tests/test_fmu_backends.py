@@ -17,6 +17,7 @@ import pytest
 from click.testing import CliRunner
 
 from quadfleet.cli.main import main
+from quadfleet.components import jit
 from quadfleet.components.outer_aftntsc import OuterAftntsc
 from quadfleet.cosim.builder import backend_of, build_system, resolved_scenario
 from quadfleet.cosim.fmu_component import FmuComponent
@@ -25,6 +26,12 @@ from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
 from quadfleet.fmus.build import build_fmu
 from quadfleet.scenarios.loader import load_scenario
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _numpy_reference_path(numpy_reference):
+    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
+
 
 ROLES = ("plant", "leader", "outer", "inner")
 
@@ -96,7 +103,24 @@ def logs(tmp_path_factory):
         result = run_scenario(sc, folder / f"{backend}.mcap", handle_signals=False)
         assert result.status == "completed", result.reason
         out[backend] = result.log_path
+    with pytest.MonkeyPatch.context() as mp:  # the default native step path: the numba kernels
+        mp.setenv("QUADFLEET_NUMBA", "auto")
+        jit.reset()
+        result = run_scenario(load_scenario(None, ["duration=0.5"]), folder / "kernels.mcap", handle_signals=False)
+        assert result.status == "completed", result.reason
+        out["kernels"] = result.log_path
+    jit.reset()
     return out
+
+
+def test_fmus_match_the_default_kernel_path_to_rounding(logs):
+    """Native components on the numba kernels (the default) vs the FMUs' numpy path: equal to rounding."""
+    pytest.importorskip("numba")
+    for topic in ("/signals/plant", "/signals/outer", "/signals/inner"):
+        diff = compare_topic(logs["kernels"], logs["fmu3"], topic)
+        assert diff.messages >= 500  # the controllers' sampled outputs: one message fewer
+        assert diff.max_abs <= 1e-9, topic
+    assert compare_topic(logs["kernels"], logs["fmu3"], "/signals/plant").max_abs <= 1e-12
 
 
 @pytest.mark.parametrize("backend", ["fmu2", "fmu3"])

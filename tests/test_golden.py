@@ -48,6 +48,7 @@ from quadfleet.cosim import mcap_log
 from quadfleet.cosim.builder import build_system, internals
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.mcap_log import RunLog
+from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.loader import load_scenario
 
 DATA = Path(__file__).parent / "data"
@@ -306,6 +307,28 @@ def test_numpy_path_without_numba(monkeypatch) -> None:
     system = build_system(sc)
     Master(system).initialize(0.0)
     assert all(system.components[n]._kernels is None for n in ("outer", "inner", "plant"))
+    jit.reset()
+
+
+def test_kernels_are_the_default_step_path(monkeypatch) -> None:
+    """Unset or ``auto`` (numba installed): the kernels, recorded as such; ``0`` numpy; a typo a clear error."""
+    pytest.importorskip("numba")
+    import numba
+
+    for flag, want in (("", f"numba {numba.__version__} kernels"), ("auto", None), ("0", "numpy"), ("off", "numpy")):
+        monkeypatch.setenv("QUADFLEET_NUMBA", flag)
+        jit.reset()
+        assert jit.describe() == (want or f"numba {numba.__version__} kernels")
+    monkeypatch.delenv("QUADFLEET_NUMBA")
+    jit.reset()
+    sc = load_scenario("paper-sim1", ["duration=0.01"])
+    system = build_system(sc)
+    Master(system).initialize(0.0)
+    assert all(system.components[n]._kernels is not None for n in ("outer", "inner", "plant"))
+    monkeypatch.setenv("QUADFLEET_NUMBA", "yes please")
+    jit.reset()
+    with pytest.raises(ScenarioError, match="QUADFLEET_NUMBA.*yes please"):
+        jit.kernels()
     jit.reset()
 
 

@@ -38,6 +38,12 @@ from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.loader import load_scenario
 
+
+@pytest.fixture(scope="module", autouse=True)
+def _numpy_reference_path(numpy_reference):
+    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
+
+
 H = 0.001
 PAIRS = {OuterAftntsc: VehicleOuterAftntsc, OuterCcfc: VehicleOuterCcfc, OuterFtc: VehicleOuterFtc}
 

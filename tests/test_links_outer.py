@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import timeit
 
 import numpy as np
@@ -24,6 +23,12 @@ from quadfleet.components.ftc import OuterFtc
 from quadfleet.components.links import LinkNetwork
 from quadfleet.components.outer_aftntsc import OuterAftntsc
 from quadfleet.components.outer_common import ring_adjacency
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _numpy_reference_path(numpy_reference):
+    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
+
 
 H = 0.01
 N = 6
@@ -249,7 +254,7 @@ def test_compiled_path_falls_back_to_numpy_while_a_link_is_down(monkeypatch):
         fast = started(OuterAftntsc, {}, np.random.default_rng(14))
         assert fast._kernels is not None
     finally:
-        monkeypatch.delenv("QUADFLEET_NUMBA")
+        monkeypatch.setenv("QUADFLEET_NUMBA", "0")  # back to the module's numpy reference path
         jit.reset()
     ref = started(OuterAftntsc, {}, np.random.default_rng(14))
     la = np.ones((N, N))
@@ -323,7 +328,3 @@ def test_cli_run_aftntsc_with_link_failures_runs(tmp_path):
     assert code in (0, 1)
     log = read_log(out, {"/signals/links": ["link_active", "leader_link_active"]})
     assert "/signals/links" in log.series
-
-
-if os.environ.get("QUADFLEET_NUMBA"):  # the comparisons above assume the numpy reference path
-    pytestmark = pytest.mark.skip(reason="run without QUADFLEET_NUMBA")
