@@ -1,12 +1,15 @@
 """Read a quadfleet run log (MCAP, docs/architecture.md "Log layout") into numpy time series.
 
-Only the topics and fields a caller asks for are decoded. The ``/signals`` messages are JSON objects
-written by orjson with a fixed key order (``cosim/mcap_log.py``); parsing a whole message to keep one
-field would cost most of the time (a 75 s run holds ~600 MB of JSON), so each wanted field's text is cut
-out of the message (``"name":`` up to the closing bracket of its nesting depth, learnt from the first
-message) and the texts of all messages are parsed in one orjson call per field. A message that does
-not have the expected layout is parsed in full instead, so any valid JSON writer is read correctly,
-only slower. ``null`` (orjson's NaN/inf) becomes NaN.
+Only the topics and fields a caller asks for are decoded. The ``/signals`` and ``/vehicles`` topics are
+fixed-layout CDR messages (``cosim/cdr.py``): the layout comes from the channel's ``ros2msg`` schema, and
+each chunk's messages of a topic are gathered and viewed as one structured array (no per-message
+Python). A message of the wrong size or encapsulation ends the topic there, with a warning.
+
+Logs from writers that used JSON messages (quadfleet before the CDR change, or any JSON writer) are read
+too: each wanted field's text is cut out of the message (``"name":`` up to the closing bracket of its
+nesting depth, learnt from the first message) and the texts of all messages are parsed in one orjson
+call per field. A message that does not have the expected layout is parsed in full instead, so any
+valid JSON writer is read correctly, only slower. ``null`` (orjson's NaN/inf) becomes NaN.
 
 Times come from the records' log times (ns), which the writer sets to the message's ``t`` field: the
 time the values refer to (plant, leader: end of the step; controllers: the sample time t_k).
@@ -24,6 +27,7 @@ import orjson
 import tomllib
 
 from quadfleet.analysis.mcapscan import ChannelInfo, DamagedRecord, McapScanner, NotMcapError
+from quadfleet.cosim import cdr
 from quadfleet.errors import QuadfleetError
 
 SIGNALS_PLANT = "/signals/plant"
@@ -287,6 +291,65 @@ def _parse_pieces(topic: str, name: str, pieces: list[bytes], shape: tuple[int, 
     return flat.reshape((n,) + shape)
 
 
+class _CdrExtractor:
+    """Decodes the wanted fields of one CDR topic: per chunk, one gather and one structured view."""
+
+    def __init__(self, topic: str, names: Iterable[str], lay: cdr.CdrLayout):
+        self.topic = topic
+        self.layout = lay
+        have = {f.name for f in lay.fields}
+        self.wanted = [n for n in dict.fromkeys(names) if n in have]  # fields it lacks are not extracted
+        self.size = cdr.HEADER + lay.size
+        self.times: list[np.ndarray] = []
+        self.blocks: dict[str, list[np.ndarray]] = {n: [] for n in self.wanted}
+        self.warning: str | None = None
+
+    def __call__(self, data: bytes, start: int, end: int, log_time: int) -> None:
+        self.extend(data, [start], [end], [log_time])
+
+    def extend(self, data: bytes, starts: list[int], ends: list[int], log_times: list[int]) -> None:
+        """Keep the messages ``data[starts[k]:ends[k]]``; a malformed one raises :class:`DamagedRecord`
+        after the messages before it were kept."""
+        if not starts:
+            return
+        s = np.asarray(starts, dtype=np.int64)
+        e = np.asarray(ends, dtype=np.int64)
+        good = len(s)
+        reason = None
+        wrong = np.flatnonzero(e - s != self.size)
+        if len(wrong):
+            good = int(wrong[0])
+            reason = f"a '{self.topic}' message has {int(e[good] - s[good])} bytes, its schema needs {self.size}"
+        raw = np.frombuffer(data, dtype=np.uint8)
+        head = raw[s[:good]] if good else raw[:0]
+        enc = raw[s[:good] + 1] if good else raw[:0]
+        bad = np.flatnonzero((head != 0) | (enc != 1))
+        if len(bad):
+            good = int(bad[0])
+            reason = f"a '{self.topic}' message is not little-endian CDR"
+        if good:
+            rec = cdr.decode_many(self.layout, data, s[:good])
+            for name in self.wanted:
+                self.blocks[name].append(rec[name])
+            self.times.append(np.asarray(log_times[:good], dtype=np.int64))
+        if reason is not None:
+            raise DamagedRecord(reason)
+
+    def series(self) -> Series:
+        t_ns = np.concatenate(self.times) if self.times else np.zeros(0, dtype=np.int64)
+        fields = {}
+        for name in self.wanted:
+            f = self.layout.field(name)
+            blocks = self.blocks[name]
+            arr = np.concatenate(blocks) if blocks else np.zeros((0,) + f.shape, dtype=f.dtype)
+            fields[name] = arr.astype(float) if f.dtype != "float64" else arr
+        if len(t_ns) > 1 and np.any(np.diff(t_ns) < 0):  # messages written out of time order
+            order = np.argsort(t_ns, kind="stable")
+            t_ns = t_ns[order]
+            fields = {k: v[order] for k, v in fields.items()}
+        return Series(self.topic, t_ns, fields)
+
+
 class _MessageCollector:
     """Keeps whole decoded messages (small topics such as ``/events``)."""
 
@@ -323,11 +386,22 @@ def read_log(
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such file")
-    extractors: dict[str, _FieldExtractor] = {}
+    extractors: dict[str, _FieldExtractor | _CdrExtractor] = {}
     collectors: dict[str, _MessageCollector] = {}
     collect = set(collect)
+    schema_warnings: list[str] = []
 
     def select(ch: ChannelInfo):
+        if ch.message_encoding == "cdr" and ch.schema_encoding == "ros2msg":
+            if ch.topic in fields and ch.topic not in extractors:
+                try:
+                    lay = cdr.parse_ros2msg(ch.schema_data.decode("utf-8", "replace"))
+                except cdr.CdrSchemaError as exc:
+                    schema_warnings.append(f"topic '{ch.topic}': schema not readable ({exc}); skipped")
+                    return None
+                extractors[ch.topic] = _CdrExtractor(ch.topic, fields[ch.topic], lay)
+                return extractors[ch.topic]
+            return None
         if ch.message_encoding != "json":
             return None
         if ch.topic in fields and ch.topic not in extractors:
@@ -344,7 +418,7 @@ def read_log(
         raise LogFormatError(str(exc)) from None
     except OSError as exc:
         raise LogFormatError(f"{path}: cannot read ({exc})") from None
-    warnings = list(res.warnings)
+    warnings = list(res.warnings) + schema_warnings
     scenario = None
     toml_text = res.metadata.get("scenario", {}).get("toml")
     if toml_text is not None:

@@ -1,11 +1,12 @@
 """Compare two run logs message by message: the check behind "same log" claims (backends, layouts).
 
 :func:`signal_messages` decodes every message of a ``/signals/<component>`` (or ``/vehicles/...``) topic of
-an MCAP log written by ``cosim.mcap_log`` (JSON, one object per logged communication point, field ``t``);
+an MCAP log written by ``cosim.mcap_log`` (CDR with a ``ros2msg`` schema, or JSON from older writers; one
+message per logged communication point, field ``t``) with the reference ``mcap`` reader;
 :func:`compare_topic` returns the largest absolute difference between two logs' messages field by field
 (times included), after checking that both have the same messages with the same fields and shapes.
-Values are decoded as written (orjson: shortest round-trip decimals), so a difference of 0 means the
-doubles were identical.
+Values are decoded as written (binary doubles, or orjson's shortest round-trip decimals), so a difference
+of 0 means the doubles were identical.
 """
 
 from __future__ import annotations
@@ -28,13 +29,21 @@ def topics(path: str | Path) -> dict[str, int]:
 
 
 def signal_messages(path: str | Path, topic: str) -> list[dict]:
-    """Every message of ``topic`` in log order, decoded from JSON (null -> NaN)."""
+    """Every message of ``topic`` in log order, decoded (CDR, or JSON with null -> NaN)."""
     from mcap.reader import make_reader
 
+    from quadfleet.cosim import cdr
+
     out = []
+    layouts: dict[int, cdr.CdrLayout] = {}
     with open(path, "rb") as fh:
-        for _schema, _channel, message in make_reader(fh).iter_messages(topics=[topic]):
-            out.append(json.loads(message.data, parse_constant=float))
+        for schema, channel, message in make_reader(fh).iter_messages(topics=[topic]):
+            if channel.message_encoding == "cdr":
+                if channel.id not in layouts:
+                    layouts[channel.id] = cdr.parse_ros2msg(schema.data.decode())
+                out.append({k: v.tolist() for k, v in cdr.decode(layouts[channel.id], message.data).items()})
+            else:
+                out.append(json.loads(message.data, parse_constant=float))
     if not out:
         raise KeyError(f"{path}: no messages on {topic}")
     return out

@@ -1,13 +1,13 @@
-"""The MCAP run log: self-describing JSON topics, the scenario as metadata, Foxglove 3D scene topics.
+"""The MCAP run log: self-describing signal topics, the scenario as metadata, Foxglove 3D scene topics.
 
-Every custom topic carries a JSON Schema generated from the component's variable table (name, unit,
-description, shape), so any MCAP reader can decode it without quadfleet. Messages are serialised with
-orjson (about 5 µs for a fleet-wide message instead of about 30 µs with ``json``; see README). Log
+The numeric topics (``/signals/<component>`` every logged communication step, ``/vehicles/<j>/<component>``)
+are fixed-layout CDR messages with a ``ros2msg`` schema generated from the component's variable table
+(field names, shapes, units and descriptions in the schema's comments; :mod:`quadfleet.cosim.cdr`):
+Foxglove, the ROS 2 tools and ``mcap-ros2-support`` decode them without quadfleet, and writing one is a
+few array copies into a preallocated buffer. The 3D scene (``/scene``, ``foxglove.SceneUpdate``; ``/tf``,
+``foxglove.FrameTransform``) and ``/events`` are JSON with a JSON Schema, serialised with orjson. Log
 times are simulation times in nanoseconds, so the same scenario and seed give byte-identical files.
-
-Topics: ``/signals/<component>``, ``/vehicles/<j>/<component>``, ``/scene`` (``foxglove.SceneUpdate``),
-``/tf`` (``foxglove.FrameTransform``), ``/events``. Metadata: ``scenario``, ``software``, ``run``
-(the final status, written when the log is finished).
+Metadata: ``scenario``, ``software``, ``run`` (the final status, written when the log is finished).
 """
 
 from __future__ import annotations
@@ -15,12 +15,13 @@ from __future__ import annotations
 import json
 from collections import deque
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import BinaryIO
 
 import numpy as np
 import orjson
 
 from quadfleet.components.interface import Component, Variable
+from quadfleet.cosim import cdr
 from quadfleet.cosim.mcap_writer import FastMcapWriter
 
 NUMPY = orjson.OPT_SERIALIZE_NUMPY
@@ -30,43 +31,102 @@ def _ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
-def _array_schema(v: Variable, shape: tuple[int, ...]) -> dict:
-    leaf: dict[str, Any] = {"type": "integer" if v.dtype.startswith("int") else "number"}
-    node = leaf
-    for n in reversed(shape):
-        node = {"type": "array", "minItems": n, "maxItems": n, "items": node}
-    node = dict(node)
-    node["description"] = f"{v.description} [{v.unit}]" if v.unit else v.description
-    return node
+def _comment(v: Variable) -> str:
+    return f"[{v.unit}] {v.description}" if v.unit else v.description
 
 
-def signals_schema(comp: Component) -> dict:
-    """JSON Schema of a component's ``/signals`` message: ``t`` plus every output."""
-    props: dict[str, Any] = {"t": {"type": "number", "description": "simulation time the values refer to [s]"}}
-    for v in comp.variables:
-        if v.causality == "output":
-            props[v.name] = _array_schema(v, v.shape)
-    return {
-        "title": f"quadfleet.signals.{comp.KIND}",
-        "description": f"All outputs of component '{comp.name}' ({type(comp).__name__})",
-        "type": "object",
-        "properties": props,
-        "required": list(props),
-    }
+def _log_dtype(dtype: str) -> str:
+    """The CDR element type a variable is logged as: bool as int64 0/1 (staged rows are 8-byte words)."""
+    return "int64" if dtype == "bool" else dtype
 
 
-def vehicle_schema(comp: Component, names: list[str]) -> dict:
-    props: dict[str, Any] = {"t": {"type": "number", "description": "simulation time [s]"}}
-    for name in names:
-        v = comp.variable(name)
-        props[name] = _array_schema(v, v.shape[1:])
-    return {
-        "title": f"quadfleet.vehicle.{comp.KIND}",
-        "description": f"One follower's slice of the internals of '{comp.name}' ({type(comp).__name__})",
-        "type": "object",
-        "properties": props,
-        "required": list(props),
-    }
+def _camel(name: str) -> str:
+    return "".join(part[:1].upper() + part[1:] for part in name.replace(".", "_").split("_") if part)
+
+
+def signals_layout(comp: Component) -> tuple[cdr.CdrLayout, str, str]:
+    """CDR layout, schema name and ``ros2msg`` text of a component's ``/signals`` message: ``t`` + every output."""
+    outputs = [v for v in comp.variables if v.causality == "output"]
+    lay = cdr.layout([("t", "float64", ())] + [(v.name, _log_dtype(v.dtype), v.shape) for v in outputs])
+    comments = {"t": "[s] simulation time the values refer to"} | {v.name: _comment(v) for v in outputs}
+    head = f"# All outputs of component '{comp.name}' ({type(comp).__name__}), one message per logged step\n"
+    return lay, f"quadfleet/msg/{_camel(type(comp).__name__)}Signals", head + cdr.ros2msg_text(lay, comments)
+
+
+def vehicle_layout(comp: Component, names: list[str]) -> tuple[cdr.CdrLayout, str, str]:
+    """CDR layout, schema name and ``ros2msg`` text of one follower's slice of the named internals."""
+    vs = [comp.variable(name) for name in names]
+    lay = cdr.layout([("t", "float64", ())] + [(v.name, _log_dtype(v.dtype), v.shape[1:]) for v in vs])
+    comments = {"t": "[s] simulation time"} | {v.name: _comment(v) for v in vs}
+    head = f"# One follower's slice of the internals of '{comp.name}' ({type(comp).__name__})\n"
+    return lay, f"quadfleet/msg/{_camel(type(comp).__name__)}Vehicle", head + cdr.ros2msg_text(lay, comments)
+
+
+#: staged messages per topic before they go to the writer as one block (~0.26 s of a 1 ms run)
+STAGE_ROWS = 256
+
+
+class _StagedTopic:
+    """One CDR topic's messages, packed from live source arrays into a staging table, written in blocks.
+
+    The sources are views of component outputs (written in place, by contract). A message is one row of
+    ``stage`` (the payload after the CDR header, as 8-byte words); consecutive fields of one dtype are one
+    span of the row, filled by one ``np.concatenate(out=)``, so logging a step costs a few C calls per
+    topic whatever its number of fields. :meth:`flush` hands the staged rows to
+    :meth:`FastMcapWriter.add_message_block` (one packed record array per block).
+    """
+
+    def __init__(self, channel: int, lay: cdr.CdrLayout, sources: dict[str, np.ndarray], rows: int = STAGE_ROWS):
+        if lay.size % 8 or any(np.dtype(f.dtype).itemsize != 8 for f in lay.fields):
+            raise ValueError("staged CDR topics hold 8-byte fields only (float64, int64)")
+        self.channel = channel
+        self.layout = lay
+        self.stage = np.zeros((rows, lay.size // 8))
+        self.stage_int = self.stage.view(np.int64)
+        self.times = np.zeros(rows, dtype=np.int64)
+        self.count = 0
+        self.sequence = 0
+        self.time = np.zeros(1)
+        flat = {"t": self.time} | {name: np.asarray(a).reshape(-1) for name, a in sources.items()}
+        for name, a in flat.items():
+            if name != "t" and not np.shares_memory(a, sources[name]):
+                raise ValueError(f"log source '{name}' is not a view of its array (not contiguous)")
+        self.spans: list[tuple[bool, int, int, list[np.ndarray]]] = []
+        fields = lay.fields
+        k = 0
+        while k < len(fields):
+            j = k
+            while j + 1 < len(fields) and fields[j + 1].dtype == fields[k].dtype:
+                j += 1
+            a = fields[k].offset // 8
+            b = a + sum(f.count for f in fields[k : j + 1])
+            self.spans.append((fields[k].dtype == "int64", a, b, [flat[f.name] for f in fields[k : j + 1]]))
+            k = j + 1
+
+    def stage_message(self, t: float, ns: int) -> bool:
+        """Pack the sources' current values as the message of time ``t``; True when the table is full."""
+        k = self.count
+        self.time[0] = t
+        self.times[k] = ns
+        for is_int, a, b, srcs in self.spans:
+            dest = (self.stage_int if is_int else self.stage)[k, a:b]
+            if len(srcs) == 1:
+                np.copyto(dest, srcs[0], casting="unsafe")
+            else:
+                np.concatenate(srcs, out=dest, casting="unsafe")
+        self.count = k + 1
+        return self.count == len(self.times)
+
+    def flush(self, writer: FastMcapWriter) -> None:
+        m = self.count
+        if not m:
+            return
+        payloads = np.empty((m, cdr.HEADER + self.layout.size), dtype=np.uint8)
+        payloads[:, : cdr.HEADER] = np.frombuffer(cdr.ENCAPSULATION, dtype=np.uint8)
+        payloads[:, cdr.HEADER :] = self.stage[:m].view(np.uint8)
+        writer.add_message_block(self.channel, self.times[:m], payloads, self.sequence)
+        self.sequence += m
+        self.count = 0
 
 
 EVENT_SCHEMA = {
@@ -253,8 +313,9 @@ class RunLog:
         self.writer.add_metadata("software", dict(software))
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._signal_msgs: dict[str, tuple[int, dict]] = {}
-        self._vehicle_msgs: dict[str, tuple[list[str], list[tuple[int, dict]]]] = {}
+        self._signal_msgs: dict[str, _StagedTopic] = {}
+        self._vehicle_msgs: dict[str, list[_StagedTopic]] = {}
+        self._staged: list[_StagedTopic] = []
         self._seq = 0
         self._event_ch = self._channel("/events", EVENT_SCHEMA)
         self._scene_ch: int | None = None
@@ -271,6 +332,15 @@ class RunLog:
         self._channels[topic] = ch
         return ch
 
+    def _cdr_channel(self, topic: str, name: str, text: str) -> int:
+        data = text.encode()
+        key = "ros2msg:" + name + ":" + text
+        if key not in self._schemas:
+            self._schemas[key] = self.writer.register_schema(name=name, encoding="ros2msg", data=data)
+        ch = self.writer.register_channel(topic=topic, message_encoding="cdr", schema_id=self._schemas[key])
+        self._channels[topic] = ch
+        return ch
+
     def _write(self, ch: int, t: float, data: bytes) -> None:
         ns = _ns(t)
         self.writer.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=data, sequence=self._seq)
@@ -278,45 +348,52 @@ class RunLog:
 
     # --- registration -----------------------------------------------------------------------------
     def add_component(self, comp: Component, vehicle_internals: list[str] | None = None) -> None:
-        """Register ``/signals/<name>`` and, for the named internals, ``/vehicles/<j>/<name>``."""
-        ch = self._channel(f"/signals/{comp.name}", signals_schema(comp))
-        msg: dict[str, Any] = {"t": 0.0}
-        for v in comp.variables:
-            if v.causality == "output":
-                msg[v.name] = comp.outputs[v.name]
-        self._signal_msgs[comp.name] = (ch, msg)
+        """Register ``/signals/<name>`` and, for the named internals, ``/vehicles/<j>/<name>``.
+
+        The messages are packed from the component's output arrays themselves (live views: outputs are
+        written in place, by contract), so logging a step copies each value once.
+        """
+        lay, name, text = signals_layout(comp)
+        ch = self._cdr_channel(f"/signals/{comp.name}", name, text)
+        outputs = {v.name: comp.outputs[v.name] for v in comp.variables if v.causality == "output"}
+        self._signal_msgs[comp.name] = self._stage_topic(ch, lay, outputs)
         if vehicle_internals:
             n = comp.outputs[vehicle_internals[0]].shape[0]
-            schema = vehicle_schema(comp, vehicle_internals)
-            # per-agent scalars ((N,) outputs) are read per call (one tolist each); the row of a fleet array
-            # is a live view into the output buffer, set once (outputs are written in place, by contract)
-            scalars = [name for name in vehicle_internals if comp.outputs[name].ndim == 1]
+            vlay, vname, vtext = vehicle_layout(comp, vehicle_internals)
             entries = []
             for j in range(n):
-                vch = self._channel(f"/vehicles/{j + 1}/{comp.name}", schema)
-                vmsg: dict[str, Any] = {"t": 0.0}
-                for name in vehicle_internals:
-                    vmsg[name] = None if name in scalars else comp.outputs[name][j]
-                entries.append((vch, vmsg))
-            self._vehicle_msgs[comp.name] = (scalars, entries)
+                vch = self._cdr_channel(f"/vehicles/{j + 1}/{comp.name}", vname, vtext)
+                rows = {
+                    name: comp.outputs[name][j : j + 1] if comp.outputs[name].ndim == 1 else comp.outputs[name][j]
+                    for name in vehicle_internals
+                }
+                entries.append(self._stage_topic(vch, vlay, rows))
+            self._vehicle_msgs[comp.name] = entries
+
+    def _stage_topic(self, ch: int, lay: cdr.CdrLayout, sources: dict[str, np.ndarray]) -> _StagedTopic:
+        topic = _StagedTopic(ch, lay, sources)
+        self._staged.append(topic)
+        return topic
+
+    def _flush_staged(self) -> None:
+        for topic in self._staged:
+            topic.flush(self.writer)
 
     # --- per-step logging ---------------------------------------------------------------------------
     def log_signals(self, name: str, t: float) -> None:
-        ch, msg = self._signal_msgs[name]
-        msg["t"] = t
-        self._write(ch, t, orjson.dumps(msg, option=NUMPY))
+        if self._signal_msgs[name].stage_message(t, _ns(t)):
+            self._flush_staged()
 
     def log_vehicles(self, comp: Component, t: float) -> None:
-        registered = self._vehicle_msgs.get(comp.name)
-        if registered is None:
+        entries = self._vehicle_msgs.get(comp.name)
+        if entries is None:
             return
-        scalars, entries = registered
-        values = [(name, comp.outputs[name].tolist()) for name in scalars]
-        for j, (ch, msg) in enumerate(entries):
-            msg["t"] = t
-            for name, column in values:
-                msg[name] = column[j]
-            self._write(ch, t, orjson.dumps(msg, option=NUMPY))
+        ns = _ns(t)
+        full = False
+        for topic in entries:
+            full = topic.stage_message(t, ns) or full
+        if full:
+            self._flush_staged()
 
     def event(self, t: float, kind: str, message: str) -> None:
         self._write(self._event_ch, t, orjson.dumps({"t": t, "kind": kind, "message": message}))
@@ -427,6 +504,7 @@ class RunLog:
         """Write the final ``run`` metadata and the MCAP footer; safe to call once."""
         if self.finished:
             return
+        self._flush_staged()
         meta = {"status": status, "reason": reason, "t_end": repr(float(t_end))}
         meta.update(extra or {})
         self.writer.add_metadata("run", meta)

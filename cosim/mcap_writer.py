@@ -16,6 +16,7 @@ import struct
 import zlib
 from typing import BinaryIO
 
+import numpy as np
 import zstandard
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -121,6 +122,70 @@ class FastMcapWriter:
         if len(chunk) >= self._chunk_size:
             self._flush_chunk()
 
+    def add_message_block(
+        self, channel_id: int, log_times: np.ndarray, payloads: np.ndarray, first_sequence: int
+    ) -> None:
+        """Append ``len(log_times)`` messages of one channel with equal-size payloads in one go.
+
+        ``log_times`` (M,) int64 ns in non-decreasing order (publish time = log time); ``payloads`` (M, L) uint8;
+        sequences ``first_sequence, first_sequence + 1, ...``. The records are built as one packed numpy
+        structured array (one copy of the payloads), the file bytes equal those of M :meth:`add_message`
+        calls (tested). This is the log's hot path: ~1 µs per message instead of ~4.
+        """
+        m = len(log_times)
+        if m == 0:
+            return
+        size = payloads.shape[1]
+        record = 31 + size
+        room = -(-(self._chunk_size - len(self._chunk)) // record)  # messages until the chunk is full
+        if 0 < room < m:  # split where single messages would start a new chunk: the same bytes
+            self.add_message_block(channel_id, log_times[:room], payloads[:room], first_sequence)
+            self.add_message_block(channel_id, log_times[room:], payloads[room:], first_sequence + room)
+            return
+        rec = np.empty(
+            m,
+            dtype=np.dtype(
+                [
+                    ("op", "u1"),
+                    ("len", "<u8"),
+                    ("ch", "<u2"),
+                    ("seq", "<u4"),
+                    ("lt", "<u8"),
+                    ("pt", "<u8"),
+                    ("data", f"V{size}"),
+                ]
+            ),
+        )
+        times = np.asarray(log_times, dtype=np.int64)
+        rec["op"] = OP_MESSAGE
+        rec["len"] = 22 + size
+        rec["ch"] = channel_id
+        rec["seq"] = np.arange(first_sequence, first_sequence + m, dtype=np.uint32)
+        rec["lt"] = times
+        rec["pt"] = times
+        rec["data"] = np.ascontiguousarray(payloads).view(f"V{size}").reshape(m)
+        chunk = self._chunk
+        t_first, t_last = int(times[0]), int(times[-1])
+        if not chunk:
+            self._chunk_start = t_first
+            self._chunk_end = t_last
+        self._chunk_start = min(self._chunk_start, t_first)
+        self._chunk_end = max(self._chunk_end, t_last)
+        offsets = len(chunk) + np.arange(m, dtype=np.int64) * rec.itemsize
+        idx = self._chunk_index.get(channel_id)
+        if idx is None:
+            idx = self._chunk_index[channel_id] = []
+        idx.append(np.stack([times, offsets], axis=1).astype("<u8"))
+        chunk += rec.tobytes()
+        self._channel_counts[channel_id] += m
+        self._message_count += m
+        if self._start_time is None or t_first < self._start_time:
+            self._start_time = t_first
+        if t_last > self._end_time:
+            self._end_time = t_last
+        if len(chunk) >= self._chunk_size:
+            self._flush_chunk()
+
     def _flush_chunk(self) -> None:
         if not self._chunk:
             return
@@ -138,8 +203,8 @@ class FastMcapWriter:
         index_offsets: dict[int, int] = {}
         index_start = self._pos
         for cid in sorted(self._chunk_index):
-            entries = self._chunk_index[cid]
-            arr = b"".join(struct.pack("<QQ", t, off) for t, off in entries)
+            entries = self._chunk_index[cid]  # (log_time, offset) tuples and (M, 2) blocks of them
+            arr = b"".join(e.tobytes() if isinstance(e, np.ndarray) else struct.pack("<QQ", *e) for e in entries)
             index_offsets[cid] = self._pos
             self._write(_record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, len(arr)) + arr))
         index_length = self._pos - index_start

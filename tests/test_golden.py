@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import struct
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -403,16 +404,20 @@ def test_comparison_detects_a_change() -> None:
 
 
 # --- the run log: the cached message building gives the bytes of building every message from scratch ------
+def _cdr_payload(t: float, values: list) -> bytes:
+    """A CDR payload built plainly: the little-endian header, t, then every value's 8-byte words in order."""
+    words = [struct.pack("<d", t)]
+    for v in values:
+        a = np.asarray(v)
+        words.append(a.astype("<i8" if a.dtype.kind in "iub" else "<f8").tobytes())
+    return b"\x00\x01\x00\x00" + b"".join(words)
+
+
 def _reference_vehicle_messages(comp, names: list[str], t: float) -> list[bytes]:
     """``/vehicles/<j>`` payloads built plainly: t, then each internal's row (per-agent scalars as numbers)."""
-    out = []
-    for j in range(comp.outputs[names[0]].shape[0]):
-        msg = {"t": t}
-        for name in names:
-            row = comp.outputs[name][j]
-            msg[name] = row if isinstance(row, np.ndarray) else row.item()
-        out.append(orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY))
-    return out
+    return [
+        _cdr_payload(t, [comp.outputs[name][j] for name in names]) for j in range(comp.outputs[names[0]].shape[0])
+    ]
 
 
 def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quaternions, leader) -> list[bytes]:
@@ -466,7 +471,7 @@ def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quate
 
 
 def test_log_messages_equal_plainly_built_messages(tmp_path) -> None:
-    """Signals, per-vehicle and scene payloads of ``RunLog`` (cached builders) equal plainly built ones."""
+    """Signals, per-vehicle (staged CDR) and scene payloads of ``RunLog`` equal plainly built ones."""
     sc = load_scenario("paper-sim1", ["duration=0.1", "log.trail_length=3"])
     system = build_system(sc)
     master = Master(system)
@@ -475,6 +480,10 @@ def test_log_messages_equal_plainly_built_messages(tmp_path) -> None:
     log = RunLog(tmp_path / "run.mcap", "", {})
     written: list[bytes] = []
     log._write = lambda ch, t, data: written.append(data)
+    blocks: list[tuple] = []
+    log.writer.add_message_block = lambda ch, times, payloads, seq: blocks.append(
+        (ch, times.copy(), payloads.copy(), seq)
+    )
     for name in system.order:
         log.add_component(comps[name], internals(comps[name], name) if name in ("outer", "inner") else None)
     log.setup_scene(sc["obstacles"], 6, 3, 0.2)
@@ -492,13 +501,19 @@ def test_log_messages_equal_plainly_built_messages(tmp_path) -> None:
             log, trails, t, p, plant["quaternion"], leader["leader_position"]
         ), k
         for name in ("outer", "inner"):
-            written.clear()
+            blocks.clear()
             log.log_vehicles(comps[name], t)
-            assert written == _reference_vehicle_messages(comps[name], internals(comps[name], name), t), (k, name)
-        written.clear()
+            log._flush_staged()
+            got = [bytes(row) for _ch, _times, payloads, _seq in blocks for row in payloads]
+            assert got == _reference_vehicle_messages(comps[name], internals(comps[name], name), t), (k, name)
+        blocks.clear()
         log.log_signals("outer", t)
-        outs = {v.name: comps["outer"].outputs[v.name] for v in comps["outer"].variables if v.causality == "output"}
-        assert written == [orjson.dumps({"t": t, **outs}, option=orjson.OPT_SERIALIZE_NUMPY)]
+        log._flush_staged()
+        outs = [comps["outer"].outputs[v.name] for v in comps["outer"].variables if v.causality == "output"]
+        ((_ch, times, payloads, seq),) = blocks
+        assert [bytes(row) for row in payloads] == [_cdr_payload(t, outs)]
+        assert times.tolist() == [round(t * 1e9)] and seq == k  # the channel's own message counter
+    blocks.clear()
     log.finish("completed", "", master.time)
 
 

@@ -23,6 +23,7 @@ import pytest
 from click.testing import CliRunner
 
 from quadfleet.cli.main import main
+from quadfleet.cosim.mcap_log import STAGE_ROWS
 
 pytestmark = pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX SIGKILL")
 
@@ -91,8 +92,10 @@ def test_sigkilled_run_is_analysed_up_to_the_last_complete_chunk(tmp_path, seed)
     r = json.loads(res.stdout)
     assert r["status"] == "unfinished" and not r["log_complete"] and r["stopped_early"]
     assert "killed" in r["reason"] or "never finished" in r["reason"]
-    # everything up to the last complete chunk was read, nothing after it exists
-    assert t_chunk - 0.01 <= r["last_sample_s"] <= t_chunk + 1e-9
+    # everything up to the last complete chunk was read, nothing after it exists; the signal topics reach
+    # the writer in blocks of STAGE_ROWS steps, so the chunk's newest message (a scene update) may be up to
+    # one block newer than its newest plant sample
+    assert t_chunk - (STAGE_ROWS + 10) * STEP <= r["last_sample_s"] <= t_chunk + 1e-9
     assert r["t_end_s"] == pytest.approx(r["last_sample_s"])
     # a plant sample at every step from 0 to the last one (log.every = 1): no gap
     assert r["sampling"]["plant_samples"] == round(r["last_sample_s"] / STEP) + 1

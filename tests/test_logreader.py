@@ -73,15 +73,17 @@ def test_round_trip_through_the_real_writer(tmp_path):
 def test_agrees_with_the_mcap_library_reader(tmp_path):
     path = tmp_path / "run.mcap"
     _random_run(path, n_t=3000, n=6, seed=3)
+    """Our CDR decoding vs the reference mcap reader with the independent ROS 2 CDR decoder (mcap-ros2-support)."""
+    from mcap_ros2.decoder import DecoderFactory
+
     ours = read_log(path, {"/signals/plant": ["position"]}).series["/signals/plant"]
     with open(path, "rb") as f:
-        msgs = [
-            (m.log_time, orjson.loads(m.data)) for _, _, m in make_reader(f).iter_messages(topics=["/signals/plant"])
-        ]
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        msgs = [(m.log_time, d) for _, _, m, d in reader.iter_decoded_messages(topics=["/signals/plant"])]
     assert len(msgs) == len(ours) == 3000
     assert np.array_equal(ours.t_ns, [lt for lt, _ in msgs])
-    assert np.allclose(ours.t, [m["t"] for _, m in msgs], rtol=0, atol=1e-12)  # log time = the t field
-    lib = np.array([m["position"] for _, m in msgs], dtype=float)
+    assert np.allclose(ours.t, [m.t for _, m in msgs], rtol=0, atol=1e-12)  # log time = the t field
+    lib = np.array([m.position for _, m in msgs], dtype=float).reshape(-1, 6, 3)  # row-major (N, 3)
     assert np.array_equal(ours["position"], lib, equal_nan=True)
 
 
