@@ -184,15 +184,31 @@ def check_payload(lay: CdrLayout, payload: bytes | memoryview) -> None:
 def decode_many(lay: CdrLayout, data: bytes, starts: np.ndarray) -> np.ndarray:
     """The payloads ``data[s : s + 4 + size]`` for every ``s`` in ``starts`` as one structured array (M,).
 
-    The rows are gathered with one fancy index (no Python loop); headers are checked for all rows.
+    Messages at a constant stride (one topic's block of records, as the run log writes them) are read
+    through one strided view of ``data`` (no gather); other runs are gathered with one fancy index.
+    Headers are checked for all rows (ValueError naming the first bad message).
     """
     starts = np.asarray(starts, dtype=np.int64)
-    n = HEADER + lay.size
-    raw = np.frombuffer(data, dtype=np.uint8)
     if len(starts) == 0:
         return np.zeros(0, dtype=lay.numpy_dtype())
-    rows = raw[starts[:, None] + np.arange(n)]
-    if np.any(rows[:, 0] != 0) or np.any(rows[:, 1] != 1):
-        bad = int(np.flatnonzero((rows[:, 0] != 0) | (rows[:, 1] != 1))[0])
-        raise ValueError(f"message {bad}: encapsulation {bytes(rows[bad, :2]).hex()} is not little-endian CDR")
-    return np.ascontiguousarray(rows[:, HEADER:]).view(lay.numpy_dtype()).reshape(len(starts))
+    n = HEADER + lay.size
+    raw = np.frombuffer(data, dtype=np.uint8)
+    if len(starts) > 1 and (starts.min() < 0 or starts.max() + n > len(raw)):
+        raise ValueError("a message extends beyond the data")
+    step = np.diff(starts)
+    cuts = np.flatnonzero(np.diff(step) != 0) + 1 if len(step) > 1 else np.zeros(0, dtype=np.int64)
+    parts = []
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(starts)]):
+        stride = int(starts[lo + 1] - starts[lo]) if hi - lo > 1 else n
+        if hi - lo > 1 and stride < n:  # overlapping payloads: not records of this layout
+            rows = raw[starts[lo:hi, None] + np.arange(n)]
+        else:
+            rows = np.lib.stride_tricks.as_strided(
+                raw[starts[lo] :], shape=(hi - lo, n), strides=(stride, 1), writeable=False
+            )
+        bad = np.flatnonzero((rows[:, 0] != 0) | (rows[:, 1] != 1))
+        if len(bad):
+            k = lo + int(bad[0])
+            raise ValueError(f"message {k}: encapsulation {bytes(rows[bad[0], :2]).hex()} is not little-endian CDR")
+        parts.append(np.ascontiguousarray(rows[:, HEADER:]).view(lay.numpy_dtype()).reshape(hi - lo))
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
