@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadfleet.components import formation
 from quadfleet.components.inner_common import (
     attitude_tracking_terms,
     inner_parameter_specs,
@@ -54,7 +53,8 @@ class OuterCcfc(Component):
     Parameters: the shared outer set (:func:`outer_parameter_specs`) and ``gamma0 = 15`` (1/s^2),
     ``gamma1 = 15`` (1/s). Outputs: the shared command ports plus ``avoidance`` (a_av, m/s^2) and
     ``branch`` (0 nominal, 2 Mode C command limited, 3 every link down: hover). Optional inputs
-    ``link_active`` / ``leader_link_active``: the law runs on the active graph (docs/faults.md).
+    ``link_active`` / ``leader_link_active``: the law runs on the active graph, or with ``on_link_failure =
+    "hold"`` on the fixed graph with the last values the failed links delivered (docs/faults.md).
     """
 
     KIND = "outer"
@@ -62,7 +62,7 @@ class OuterCcfc(Component):
         ParameterSpec("gamma0", 15.0, "1/s2", "consensus position gain", minimum=0.0, exclusive_minimum=True),
         ParameterSpec("gamma1", 15.0, "1/s", "consensus velocity gain", minimum=0.0, exclusive_minimum=True),
     )
-    STATE = ("_command",)
+    STATE = ("_command",)  # + "_hold" under on_link_failure = "hold" (LinkHold)
 
     def _validate_parameters(self) -> None:
         validate_outer_parameters(self.name, self.params)
@@ -70,23 +70,26 @@ class OuterCcfc(Component):
     def _declare(self) -> list[Variable]:
         self._setup = OuterSetup(self.params)
         self._command = CommandOutput(self.params)
+        self._hold = self._setup.new_link_hold(self.params["on_link_failure"])
+        if self._hold is not None:  # the receiver's memory is state ("drop" has none)
+            self.STATE = type(self).STATE + ("_hold",)
         return outer_variables(self.params["n_agents"])
 
-    def _thrust_vector(self) -> np.ndarray:
+    def _thrust_vector(self, initial: bool = False) -> np.ndarray:
         s, i = self._setup, self.inputs
         p, v = i["position"], i["velocity"]
-        s.apply_links(i["link_active"], i["leader_link_active"])  # the active graph (docs/faults.md)
-        e_p, e_v = formation.local_errors_from_matrix(s.H, p, v, s.offsets, i["leader_position"], i["leader_velocity"])
+        s.receive(i, self._hold, initial)  # the active graph, or the held messages (docs/faults.md)
+        e_p, e_v = s.local_errors(i, self._hold)
         a_av, _ = s.avoidance_or_none(p, v)  # None: no band active, a_av = 0
         if a_av is None:
             self.outputs["avoidance"].fill(0.0)
         else:
             self.outputs["avoidance"][...] = a_av
         des = ccfc_error_acceleration(e_p, e_v, self.params["gamma0"], self.params["gamma1"])
-        return s.consensus_thrust_vector(des, i["leader_acceleration"], a_av)
+        return s.consensus_thrust_vector(des, s.leader_acceleration(i, self._hold), a_av)
 
     def _initialize(self, t0: float) -> None:
-        limited = self._command.initialize(self._thrust_vector(), self.inputs["quaternion"], self.outputs)
+        limited = self._command.initialize(self._thrust_vector(True), self.inputs["quaternion"], self.outputs)
         write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
 
     def _step(self, t: float, h: float) -> None:

@@ -57,3 +57,24 @@ def local_errors(
 def weighted_degree(adjacency: np.ndarray, pinning: np.ndarray) -> np.ndarray:
     """d_bar_j = sum_i a_ji + b_j, shape (N,)."""
     return adjacency.sum(axis=1) + pinning
+
+
+def held_local_errors(
+    e_p: np.ndarray, e_v: np.ndarray, weights: np.ndarray, fresh: np.ndarray, held: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The local errors when some messages are replaced by held (older) values (docs/faults.md, "hold").
+
+    ``e_p``, ``e_v`` (N, 3) are the errors with every message current (``local_errors_from_matrix``).
+    Message k is one sender's ``[p, v]`` (a neighbour i, or the leader's ``[p0, v0]``) as received by
+    follower r_k; ``weights`` (N, M) has ``W[r_k, k] = a_{r_k i}`` (or ``b_{r_k}``) and zeros elsewhere,
+    ``fresh`` (M, 6) the sender's current values, ``held`` (M, 6) those the receiver uses instead.
+    ``e_pj`` is linear in each sender's value with coefficient ``-a_ji`` (``-b_j`` for p0), so
+
+        e_pj = sum_i a_ji((p_j - D_j) - (P_ji - D_i)) + b_j((p_j - D_j) - P0_j)
+             = (H xi)_j + sum_k W[j, k] (p_fresh,k - p_held,k)
+
+    and the same for the velocities. Returns the corrected ``(e_p, e_v)``; a row without a held message
+    adds exact zeros (its bits are those of the current-message errors).
+    """
+    c = weights @ (fresh - held)
+    return e_p + c[:, :3], e_v + c[:, 3:]

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadfleet.components import formation
 from quadfleet.components.inner_common import (
     attitude_tracking_terms,
     inner_parameter_specs,
@@ -70,7 +69,8 @@ class OuterFtc(Component):
     Parameters: the shared outer set and ``beta_f = 2`` (surface gain), ``gamma_f = 5/3`` (exponent,
     in (1, 2)), ``k_f = 5`` (m/s^2, switching gain). Outputs: the shared command ports plus ``avoidance``,
     ``branch`` and ``sliding`` (N, 3) = s. Optional inputs ``link_active`` / ``leader_link_active``: the
-    law runs on the active graph, a follower hearing nobody hovers (branch 3; docs/faults.md).
+    law runs on the active graph, a follower hearing nobody hovers (branch 3), or with ``on_link_failure =
+    "hold"`` on the fixed graph with the last values the failed links delivered (docs/faults.md).
     """
 
     KIND = "outer"
@@ -86,7 +86,7 @@ class OuterFtc(Component):
         ),
         ParameterSpec("k_f", 5.0, "m/s2", "switching gain K_f", minimum=0.0),
     )
-    STATE = ("_command",)
+    STATE = ("_command",)  # + "_hold" under on_link_failure = "hold" (LinkHold)
 
     def _validate_parameters(self) -> None:
         validate_outer_parameters(self.name, self.params)
@@ -96,14 +96,17 @@ class OuterFtc(Component):
     def _declare(self) -> list[Variable]:
         self._setup = OuterSetup(self.params)
         self._command = CommandOutput(self.params)
+        self._hold = self._setup.new_link_hold(self.params["on_link_failure"])
+        if self._hold is not None:  # the receiver's memory is state ("drop" has none)
+            self.STATE = type(self).STATE + ("_hold",)
         n = self.params["n_agents"]
         return outer_variables(n) + [var("sliding", "output", (n, 3), "m", "NTSM sliding variable s_j")]
 
-    def _thrust_vector(self) -> np.ndarray:
+    def _thrust_vector(self, initial: bool = False) -> np.ndarray:
         s, i, par = self._setup, self.inputs, self.params
         p, v = i["position"], i["velocity"]
-        s.apply_links(i["link_active"], i["leader_link_active"])  # the active graph (docs/faults.md)
-        e_p, e_v = formation.local_errors_from_matrix(s.H, p, v, s.offsets, i["leader_position"], i["leader_velocity"])
+        s.receive(i, self._hold, initial)  # the active graph, or the held messages (docs/faults.md)
+        e_p, e_v = s.local_errors(i, self._hold)
         a_av, _ = s.avoidance_or_none(p, v)  # None: no band active, a_av = 0
         surf = ntsm_surface(e_p, e_v, par["beta_f"], par["gamma_f"])
         if a_av is None:
@@ -112,10 +115,10 @@ class OuterFtc(Component):
             self.outputs["avoidance"][...] = a_av
         self.outputs["sliding"][...] = surf
         des = ntsm_error_acceleration(surf, e_v, par["beta_f"], par["gamma_f"], par["k_f"])
-        return s.consensus_thrust_vector(des, i["leader_acceleration"], a_av)
+        return s.consensus_thrust_vector(des, s.leader_acceleration(i, self._hold), a_av)
 
     def _initialize(self, t0: float) -> None:
-        limited = self._command.initialize(self._thrust_vector(), self.inputs["quaternion"], self.outputs)
+        limited = self._command.initialize(self._thrust_vector(True), self.inputs["quaternion"], self.outputs)
         write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
 
     def _step(self, t: float, h: float) -> None:

@@ -22,7 +22,9 @@ limit is active, spec §2.10).
 Information pattern: follower j uses its own state, its graph neighbours' positions and velocities
 (through the local errors), the leader's p0, v0, v̇0 if pinned, the obstacles, and — only for the
 default all-pairs repulsion (``repulsion_pairs = "all"``, sensing-based, spec §2.3) — the positions and
-velocities of every vehicle inside its repulsion band.
+velocities of every vehicle inside its repulsion band. A failed link (optional inputs ``link_active``,
+``leader_link_active``, docs/faults.md) drops the neighbour from the law (``on_link_failure = "drop"``, the
+active graph) or leaves the receiver with the last value it delivered (``"hold"``, ``outer_common.LinkHold``).
 
 Timing (sample and hold, spec §7): ``do_step(t, h)`` samples the inputs at t, writes the command held over
 [t, t + h) together with the internals it was computed from (ρ, y, ẏ, n, σ, F̄, A at t), and then
@@ -39,7 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadfleet.components import formation, jit, sliding
+from quadfleet.components import jit, sliding
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.components.outer_common import (
     BRANCH_NO_LINK,
@@ -174,13 +176,19 @@ def attraction_apf(
     outer: float,
     weight: np.ndarray,
     clamp: float,
+    neighbour_positions: np.ndarray | None = None,
+    neighbour_velocities: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Attraction part of A_j and Ȧ_j: −Σ_i a_ji f3 ⊙ B̃(m_ji)(p_j − p_i) and its time derivative (§2.3).
 
     Neighbours only (a_ji), Jacobian of B̃(d) r is B̃ I + (B̃'/d) r rᵀ. Shapes (N, 3) -> (N, 3), (N, 3).
+    ``neighbour_positions`` / ``neighbour_velocities`` (N, N, 3): the values of sender i as follower j has
+    them (``on_link_failure = "hold"``: held over a failed link, docs/faults.md) instead of the current ones.
     """
-    rel_p = positions[:, None, :] - positions[None, :, :]
-    rel_v = velocities[:, None, :] - velocities[None, :, :]
+    nb_p = positions[None, :, :] if neighbour_positions is None else neighbour_positions
+    nb_v = velocities[None, :, :] if neighbour_velocities is None else neighbour_velocities
+    rel_p = positions[:, None, :] - nb_p
+    rel_v = velocities[:, None, :] - nb_v
     d = np.sqrt(np.sum(rel_p * rel_p, axis=-1))
     if not np.any((d > inner) & (adjacency > 0.0)):  # no neighbour pair in the band: exactly zero
         z = np.zeros_like(positions)
@@ -232,7 +240,8 @@ class OuterAftntsc(Component):
     Parameters: the shared outer-loop set (``outer_common.outer_parameter_specs``) plus
     :data:`AFTNTSC_OUTER_PARAMETERS`. Inputs: ``position``, ``velocity`` (N,3), ``quaternion`` (N,4),
     ``leader_position``, ``leader_velocity``, ``leader_acceleration`` (3,), and the optional
-    ``link_active`` (N,N), ``leader_link_active`` (N,) (active graph, docs/faults.md). Outputs: the shared command
+    ``link_active`` (N,N), ``leader_link_active`` (N,) (a failed link: ``on_link_failure`` "drop" the neighbour,
+    the active graph, or "hold" its last value; docs/faults.md). Outputs: the shared command
     ports (``outer_common.CommandOutput``) and the internals ``rho``, ``y``, ``y_dot``, ``n_gain``,
     ``sigma``, ``switch_filtered`` (F̄), ``avoidance`` (A), ``branch`` (0 nominal, 1 singular strip,
     2 limited, 3 every link down: hover), all at the sample time t of the command.
@@ -240,7 +249,7 @@ class OuterAftntsc(Component):
 
     KIND = "outer"
     PARAMETERS = outer_parameter_specs() + AFTNTSC_OUTER_PARAMETERS
-    STATE = ("y", "n_gain", "sigma", "f_bar", "_command")
+    STATE = ("y", "n_gain", "sigma", "f_bar", "_command")  # + "_hold" under "hold" (LinkHold)
 
     # --- instantiation ------------------------------------------------------------------------------
     def _validate_parameters(self) -> None:
@@ -268,6 +277,9 @@ class OuterAftntsc(Component):
         n = P["n_agents"]
         self._setup = OuterSetup(P)
         self._command = CommandOutput(P)
+        self._hold = self._setup.new_link_hold(P["on_link_failure"])
+        if self._hold is not None:  # the receiver's memory is state ("drop" has none)
+            self.STATE = type(self).STATE + ("_hold",)
         shared = [v for v in outer_variables(n) if v.name not in ("avoidance", "branch")]
         return shared + [
             var("rho", "output", (n, 3), "m/s", "sliding variable rho = y_dot + iota1 phi(y) (eq. 8, §2.5)"),
@@ -301,7 +313,7 @@ class OuterAftntsc(Component):
         self._pin_col = s.pinning[:, None].copy()
         self._m_over_d = (s.mass / d_bar)[:, None]
         self._nominal_terms = (self._known, self._pin_col, self._m_over_d)
-        self._apply_links()
+        self._apply_links(initial=True)
         self._attract = bool(np.any(P["attraction_weight"] > 0.0))
         self._strip = P["singular_mode"] == "strip"
         self._phi_eps = 0.0 if self._strip else P["eps_y"]
@@ -332,16 +344,21 @@ class OuterAftntsc(Component):
         limited = self._command.step(U, inp["quaternion"], h, self.outputs, inp["position"], inp["velocity"])
         self._advance(h, self._mark_isolated(limited if self._write_branch(limited) else None))
 
-    # --- link failures (docs/faults.md, "drop the neighbour") ------------------------------------------
-    def _apply_links(self) -> bool:
-        """Put the law on the active graph of the link inputs; True when every link is up.
+    # --- link failures (docs/faults.md: "drop the neighbour" or "hold the last value") -----------------
+    def _apply_links(self, initial: bool = False) -> bool:
+        """Put the law on the link state of the inputs; True when every link is up.
 
-        ``OuterSetup.apply_links`` switches H and d_bar; here the per-follower constants of the bracket
-        follow: d_bar(t) g e3, b(t) and m/d_bar(t) (d_bar = 1 for an isolated follower, whose row is then
-        replaced by hover in :meth:`evaluate`). Every link up: the constants built at initialisation.
+        ``on_link_failure = "hold"``: the graph and the constants stay the fixed ones, ``self._hold``
+        receives the step's messages (``initial``: its memory starts with the inputs at t0) and
+        :meth:`_surface` / :meth:`evaluate` use the held ones. ``"drop"``: ``OuterSetup.apply_links``
+        switches H and d_bar; here the per-follower constants of the bracket follow: d_bar(t) g e3, b(t)
+        and m/d_bar(t) (d_bar = 1 for an isolated follower, whose row is then replaced by hover in
+        :meth:`evaluate`). Every link up: the constants built at initialisation.
         """
         s = self._setup
         inp = self.inputs
+        if self._hold is not None:
+            return s.receive(inp, self._hold, initial)
         was_nominal = s.links_nominal
         if s.apply_links(inp["link_active"], inp["leader_link_active"]):
             if not was_nominal:
@@ -420,12 +437,12 @@ class OuterAftntsc(Component):
         inp = self.inputs
         p = inp["position"]
         v = inp["velocity"]
-        e_p, e_v = formation.local_errors_from_matrix(
-            s.H, p, v, s.offsets, inp["leader_position"], inp["leader_velocity"]
-        )
+        hold = self._hold
+        e_p, e_v = s.local_errors(inp, hold)  # H xi, H (v - v0); with the held messages under "hold"
         core, beta1 = sliding.fixed_time_core(e_p, e_v, P["k1"], P["k2"], P["nu_e"])
         A, A_dot = s.avoidance_or_none(p, v)
         if self._attract:
+            neighbours = hold.neighbour_states() if hold is not None and hold.stale else (None, None)
             a, a_dot = attraction_apf(
                 p,
                 v,
@@ -434,6 +451,7 @@ class OuterAftntsc(Component):
                 P["attraction_outer_radius"],
                 P["attraction_weight"],
                 s.clamp,
+                *neighbours,
             )
             if A is None:
                 A, A_dot = a, a_dot
@@ -479,7 +497,7 @@ class OuterAftntsc(Component):
         else:
             singular = (iota1 * dphi) * y_dot
             out["branch"][...] = 0
-        bracket = self._known - self._pin_col * self.inputs["leader_acceleration"]
+        bracket = self._known - self._pin_col * self._setup.leader_acceleration(self.inputs, self._hold)
         bracket += beta1
         if A_dot is not None:
             bracket -= A_dot

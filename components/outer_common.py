@@ -13,6 +13,9 @@ so that the contract of ``docs/architecture.md`` is implemented once:
 - :class:`OuterSetup` — the constants derived from the parameters (``d_bar``, pair weights, ...), the
   avoidance APF of spec §2.3 (R-a) with a cheap distance gate, and the consensus force structure
   ``U = (m/d_bar)[d_bar g e3 - b v0_dot - e_v_dot_des]`` of spec §2.7 / §5;
+- :class:`LinkHold` — the receiver's memory of the last message every link delivered, for
+  ``on_link_failure = "hold"`` (docs/faults.md; the default "drop" switches to the active graph in
+  :meth:`OuterSetup.apply_links` instead);
 - :class:`CommandOutput` — the output step ``U -> outputs``: actuation ``force`` (Mode D) writes ``U``,
   ``|U|``, ``Q_d = [0,0,0,1]`` and zero desired rates; actuation ``thrust`` (Mode C) runs ``U`` through
   :class:`~quadfleet.components.attitude_command.AttitudeCommandShaper`.
@@ -47,6 +50,9 @@ DEFAULT_OFFSETS = [
     [0.2, -2.0, -7.0],
 ]
 AVOIDANCE_WEIGHT = [0.001, 0.0015, 0.0015]  # f1 = f2 of spec §4.1
+#: what a failed link means to the receiver (parameter ``on_link_failure``, docs/faults.md): "drop" the
+#: neighbour from the law (the active graph), or "hold" the last value it delivered (zero-order hold)
+LINK_FAILURE_MODES = ("drop", "hold")
 
 
 def ring_adjacency(n: int) -> np.ndarray:
@@ -218,6 +224,15 @@ def outer_parameter_specs() -> tuple[ParameterSpec, ...]:
         ParameterSpec("safety_latency", 0.1, "s", "Mode C safety filter: attitude latency tau", minimum=0.0),
         ParameterSpec(
             "safety_alpha", 5.0, "1/s", "Mode C safety filter: CBF rate alpha", minimum=0.0, exclusive_minimum=True
+        ),
+        ParameterSpec(
+            "on_link_failure",
+            "drop",
+            "",
+            "a failed link (link_active = 0): drop the neighbour from the law (active graph H(t)) or hold the "
+            "last value it delivered (fixed H; docs/faults.md)",
+            kind="str",
+            choices=LINK_FAILURE_MODES,
         ),
     )
 
@@ -391,6 +406,149 @@ def write_limited_branch(branch: np.ndarray, limited: np.ndarray | None, isolate
         branch[isolated] = BRANCH_NO_LINK
 
 
+class LinkHold:
+    """Zero-order hold of the last message every link delivered (``on_link_failure = "hold"``, docs/faults.md).
+
+    A failed link delivers nothing; the receiver keeps using the last value it got. For receiver j and
+    sender i the law uses the position and velocity of i of the last step at which entry (j, i) of
+    ``link_active`` delivered, and for the leader link of j the ``p0``, ``v0``, ``v0_dot`` of the last step
+    it delivered (:func:`formation.held_local_errors`); the receiver's own state is always current, and
+    ``H``, ``d_bar`` stay those of the fixed graph (nobody is ever isolated). Timing: at step k a link
+    that is down does not deliver the value of ``t_k``; the held value is the one of the last step it was
+    up, or of the initialisation ``t0`` for a link that has been down since ``t0`` (the memory starts with
+    the state at ``t0``).
+
+    Cost: while every link is up the only work is the copy of the current messages (the "last state",
+    (N, 6) and (9,)), and the law is the fixed-graph law bit for bit. Per-receiver copies
+    (``held`` (N, N, 6), ``held_leader`` (N, 9)) are written only for the entries that go down, when the
+    link pattern changes; a steady outage costs the copy plus one (N, M) x (M, 6) product for the M
+    messages that are held. A link delivers iff its entry is non-zero (``LinkNetwork`` gives 0/1); entries
+    off the graph are ignored. List the attribute holding this object in the component's ``STATE``.
+    """
+
+    def __init__(self, adjacency: np.ndarray, pinning: np.ndarray):
+        n = self.n = len(pinning)
+        self._adjacency = adjacency
+        self._pinning = pinning
+        self._edges = adjacency != 0.0
+        self._pinned = pinning > 0.0
+        self._last = np.zeros((n, 6))  # [p, v] of every follower at the last step
+        self._last_leader = np.zeros(9)  # [p0, v0, v0_dot] at the last step
+        self._held = np.zeros((n, n, 6))  # [p, v] of sender i as last delivered to receiver j (read where down)
+        self._held_leader = np.zeros((n, 9))  # [p0, v0, v0_dot] as last delivered to follower j
+        self._end_outage()
+
+    def _end_outage(self) -> None:
+        """Every link up: no held message in use."""
+        n = self.n
+        self._links: tuple[np.ndarray, np.ndarray] | None = None  # the link inputs of the current outage
+        self._down = np.zeros((n, n), dtype=bool)
+        self._leader_down = np.zeros(n, dtype=bool)
+        self._senders = np.zeros(0, dtype=np.int64)
+        self._leader_rows = np.zeros(0, dtype=np.int64)
+        self._weights = np.zeros((n, 0))
+        self._held_messages = np.zeros((0, 6))
+        self._held_acceleration = np.zeros((0, 3))
+        self._fresh = np.zeros((0, 6))
+        #: some message in use is a held one (the local errors need :meth:`correct`)
+        self.stale = False
+
+    def reset(self, p: np.ndarray, v: np.ndarray, p0: np.ndarray, v0: np.ndarray, a0: np.ndarray) -> None:
+        """Start the memory at ``t0``: every link is taken to have delivered the state at ``t0``."""
+        self._end_outage()
+        self._held.fill(0.0)
+        self._held_leader.fill(0.0)
+        self._store(p, v, p0, v0, a0)
+
+    def _store(self, p: np.ndarray, v: np.ndarray, p0: np.ndarray, v0: np.ndarray, a0: np.ndarray) -> None:
+        last, lead = self._last, self._last_leader
+        last[:, :3] = p
+        last[:, 3:] = v
+        lead[:3] = p0
+        lead[3:6] = v0
+        lead[6:] = a0
+
+    def update(
+        self,
+        link_active: np.ndarray,
+        leader_link_active: np.ndarray,
+        p: np.ndarray,
+        v: np.ndarray,
+        p0: np.ndarray,
+        v0: np.ndarray,
+        a0: np.ndarray,
+    ) -> bool:
+        """Receive the messages of this step; True when every link is up (the fixed-graph law applies).
+
+        Call once per step (and at initialisation, after :meth:`reset`) with the current inputs, before
+        :meth:`correct` / :meth:`leader_acceleration`.
+        """
+        last = self._links
+        if not (
+            last is not None  # the same outage as at the last step: nothing to switch
+            and not np.count_nonzero(link_active != last[0])
+            and not np.count_nonzero(leader_link_active != last[1])
+        ):
+            if not np.count_nonzero(link_active != 1.0) and not np.count_nonzero(leader_link_active != 1.0):
+                if last is not None:
+                    self._end_outage()
+                self._store(p, v, p0, v0, a0)
+                return True
+            self._switch(link_active, leader_link_active)  # reads the last step's messages: store after
+        self._store(p, v, p0, v0, a0)
+        return False
+
+    def _switch(self, link_active: np.ndarray, leader_link_active: np.ndarray) -> None:
+        """A new link pattern: hold the last step's message on every link that has just gone down."""
+        n = self.n
+        down = self._edges & (link_active == 0.0)
+        leader_down = self._pinned & (leader_link_active == 0.0)
+        jj, ii = np.nonzero(down & ~self._down)
+        self._held[jj, ii] = self._last[ii]  # delivered at the last step, not at this one
+        self._held_leader[leader_down & ~self._leader_down] = self._last_leader
+        self._down, self._leader_down = down, leader_down
+        self._links = (link_active.copy(), leader_link_active.copy())
+        dj, di = np.nonzero(down)
+        dl = np.flatnonzero(leader_down)
+        nd, m = len(dj), len(dj) + len(dl)
+        W = np.zeros((n, m))
+        W[dj, np.arange(nd)] = self._adjacency[dj, di]
+        W[dl, np.arange(nd, m)] = self._pinning[dl]
+        self._weights = W
+        self._senders = di
+        self._leader_rows = dl
+        self._held_messages = np.concatenate([self._held[dj, di], self._held_leader[dl, :6]])
+        self._held_acceleration = self._held_leader[dl, 6:]
+        self._fresh = np.zeros((m, 6))
+        self.stale = m > 0
+
+    def correct(self, e_p: np.ndarray, e_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The local errors with the held messages (:func:`formation.held_local_errors`); unchanged if none."""
+        if not self.stale:
+            return e_p, e_v
+        fresh, nd = self._fresh, len(self._senders)
+        fresh[:nd] = self._last[self._senders]
+        fresh[nd:] = self._last_leader[:6]
+        return formation.held_local_errors(e_p, e_v, self._weights, fresh, self._held_messages)
+
+    def leader_acceleration(self, a0: np.ndarray) -> np.ndarray:
+        """``v0_dot`` as each follower has it: (3,) ``a0`` itself when no leader link is held, else (N, 3)."""
+        rows = self._leader_rows
+        if not len(rows):
+            return a0
+        acc = np.empty((self.n, 3))
+        acc[...] = a0
+        acc[rows] = self._held_acceleration
+        return acc
+
+    def neighbour_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N, N, 3) positions and velocities of sender i as follower j has them (current where delivered)."""
+        view = np.empty((self.n, self.n, 6))
+        view[...] = self._last
+        view[self._down] = self._held[self._down]
+        return view[..., :3], view[..., 3:]
+
+
 class OuterSetup:
     """Constants derived once from the validated shared parameters, plus the shared outer-loop math."""
 
@@ -490,6 +648,41 @@ class OuterSetup:
         self.isolated = None
         self.links_nominal = True
         self._last_links = None
+
+    def new_link_hold(self, mode: str) -> LinkHold | None:
+        """The receiver's memory for ``on_link_failure = mode``: a :class:`LinkHold` for "hold", None for "drop"."""
+        return LinkHold(self.adjacency, self.pinning) if mode == "hold" else None
+
+    def receive(self, inputs: dict[str, np.ndarray], hold: LinkHold | None, initial: bool = False) -> bool:
+        """Apply this step's link state (docs/faults.md); True when every link is up.
+
+        ``hold`` None ("drop"): :meth:`apply_links` (the active graph). Otherwise ("hold") the graph stays
+        fixed and ``hold`` receives the step's messages (``initial``: first :meth:`LinkHold.reset` it with
+        the inputs at ``t0``).
+        """
+        la, lb = inputs["link_active"], inputs["leader_link_active"]
+        if hold is None:
+            return self.apply_links(la, lb)
+        msg = (inputs["position"], inputs["velocity"], inputs["leader_position"], inputs["leader_velocity"],
+               inputs["leader_acceleration"])  # fmt: skip
+        if initial:
+            hold.reset(*msg)
+        return hold.update(la, lb, *msg)
+
+    def local_errors(self, inputs: dict[str, np.ndarray], hold: LinkHold | None) -> tuple[np.ndarray, np.ndarray]:
+        """(e_p, e_v) of the law: ``H xi``, ``H (v - v0)`` on :attr:`H`, with the held messages if any (spec §2.1)."""
+        e_p, e_v = formation.local_errors_from_matrix(
+            self.H, inputs["position"], inputs["velocity"], self.offsets, inputs["leader_position"],
+            inputs["leader_velocity"],
+        )  # fmt: skip
+        if hold is not None and hold.stale:
+            return hold.correct(e_p, e_v)
+        return e_p, e_v
+
+    def leader_acceleration(self, inputs: dict[str, np.ndarray], hold: LinkHold | None) -> np.ndarray:
+        """The ``v0_dot`` of the feed-forward: the input (3,), or per follower (N, 3) while a leader link is held."""
+        a0 = inputs["leader_acceleration"]
+        return a0 if hold is None else hold.leader_acceleration(a0)
 
     def hover_rows(self, U: np.ndarray, a_av: np.ndarray | None) -> np.ndarray:
         """Overwrite the isolated followers' rows of ``U`` with ``m g e3 - m a_av`` (hover plus avoidance).

@@ -8,8 +8,12 @@
   feed its ``commanded_*`` inputs and the plant is driven by its applied outputs. It steps right before
   the plant.
 * ``[faults.links]`` -> a :class:`LinkNetwork` named ``links`` whose ``link_active`` /
-  ``leader_link_active`` outputs feed the outer loop's optional inputs of the same names (the active
-  graph ``a_ji(t) = a_ji link_ji(t)``).
+  ``leader_link_active`` outputs feed the outer loop's optional inputs of the same names. The table's
+  ``on_failure`` ("drop" | "hold", not a ``LinkNetwork`` parameter) is what a failed link means to the
+  receiver, a property of the receiving controller: it becomes the outer loop's ``on_link_failure``
+  (drop the neighbour, the active graph ``a_ji(t) = a_ji link_ji(t)``; or hold its last delivered value,
+  docs/faults.md). It is the scenario's one switch for this: an outer gain table's ``on_link_failure``
+  that disagrees with it is a ScenarioError.
 
 A model whose table is absent, or whose every setting is "off", is not built at all, so a scenario
 without faults runs exactly the system it ran before. Each model's seed is derived from the scenario
@@ -56,6 +60,31 @@ def _instantiate(cls: type[Component], name: str, field: str, params: dict) -> C
         raise ScenarioError(f"faults.{field}.{key}", exc.value, exc.reason) from None
 
 
+def with_link_failure_mode(outer: Component, mode: str) -> Component:
+    """``outer`` with ``on_link_failure = mode`` (``faults.links.on_failure``): itself if it has it already,
+    else a new instance with the same parameters (native class or the same FMU), the old one terminated."""
+    field = "faults.links.on_failure"
+    if "on_link_failure" not in outer.params:
+        raise ScenarioError(field, mode, f"the outer loop {outer.name} has no on_link_failure parameter")
+    if outer.params["on_link_failure"] == mode:
+        return outer
+    params = {**outer.params, "on_link_failure": mode}
+    fmu = getattr(outer, "fmu_path", None)
+    try:
+        if fmu is None:
+            new = type(outer)(outer.name, params)
+        else:
+            from quadfleet.cosim.fmu_component import FmuComponent
+
+            new = FmuComponent(outer.name, fmu, params)
+    except ScenarioError as exc:
+        if exc.field == f"{outer.name}.on_link_failure":
+            raise ScenarioError(field, exc.value, exc.reason) from None
+        raise
+    outer.terminate()
+    return new
+
+
 def _insert_before(order: list[str], new: str, anchors: tuple[str, ...]) -> list[str]:
     pos = min(order.index(a) for a in anchors if a in order)
     return order[:pos] + [new] + order[pos:]
@@ -72,7 +101,8 @@ def active_fault_models(sc: dict) -> list[str]:
     active = []
     for model, table in (sc.get("faults") or {}).items():
         defaults = {p.name: p.default for p in classes[model].PARAMETERS if p.name not in structural}
-        if table and not _is_off(dict(table), defaults):
+        table = {k: v for k, v in (table or {}).items() if (model, k) != ("links", "on_failure")}  # outer's
+        if table and not _is_off(table, defaults):
             active.append(model)
     return active
 
@@ -128,6 +158,7 @@ def add_fault_models(sc: dict, system: SystemDescription) -> SystemDescription:
             rates["actuators"] = 1
 
     links = dict(faults.get("links") or {})
+    on_failure = links.pop("on_failure", None)  # the receivers' semantics: an outer-loop parameter
     if links:
         from quadfleet.components.links import LinkNetwork
 
@@ -155,5 +186,15 @@ def add_fault_models(sc: dict, system: SystemDescription) -> SystemDescription:
             ]
             order = order + ["links"]
             rates["links"] = 1
+    if on_failure is not None:
+        method = sc.get("method", "")
+        table = ((sc.get("controllers") or {}).get(method) or {}).get("outer") or {}
+        if "on_link_failure" in table and table["on_link_failure"] != on_failure:
+            raise ScenarioError(
+                f"controllers.{method}.outer.on_link_failure",
+                table["on_link_failure"],
+                f"conflicts with faults.links.on_failure = {on_failure!r}: set faults.links.on_failure instead",
+            )
+        comps["outer"] = with_link_failure_mode(comps["outer"], on_failure)
 
     return SystemDescription(comps, conns, system.step, system.scheme, order, rates)

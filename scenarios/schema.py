@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from quadfleet.components.outer_common import LINK_FAILURE_MODES
 from quadfleet.errors import ScenarioError
 
 METHODS = ("aftntsc", "ccfc", "ftc")
@@ -145,6 +146,9 @@ def validate(sc: dict) -> int:
         _check_keys("faults", faults, dict.fromkeys(FAULT_MODELS))
         for model, table in faults.items():
             _table(f"faults.{model}", table)  # the fields are checked by the fault component's parameter specs
+        links = faults.get("links") or {}
+        if "on_failure" in links:  # the receivers' semantics, an outer-loop parameter (cosim.fault_wiring)
+            _choice("faults.links.on_failure", links["on_failure"], LINK_FAILURE_MODES)
 
     timing = _table("timing", _require("", sc, "timing"))
     _check_keys("timing", timing, dict.fromkeys(("step", "scheme", "order", "rates", "plant_substeps")))
