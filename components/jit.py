@@ -10,15 +10,18 @@ tolerance of ``tests/test_golden.py`` over a run.
 
 ``QUADFLEET_NUMBA``: unset or ``auto`` the kernels if numba is installed (it is a dependency of
 quadfleet, so normally yes), else the numpy path; ``0`` the numpy reference path; ``1`` the kernels,
-ImportError without numba. Read once per process, on the first component initialisation. The step
-path a run used is recorded in its log (``software`` metadata, key ``native_step_path``:
-:func:`describe`; FMUs always run numpy). Start-up cost of the kernels: ~7 s to compile on first
-use after a change of ``jit_kernels.py`` (cached on disk next to it, ``cache=True``), ~0.4 s to
-import numba and load the cache afterwards.
+ImportError without numba; anything else a ScenarioError. Read at every component initialisation
+(the import of the kernels is done once per process). The step path a run used is recorded in its log
+(``software`` metadata, key ``native_step_path``: :func:`describe`). Start-up cost of the kernels: ~7 s
+to compile on first use after a change of ``jit_kernels.py`` (cached on disk next to it,
+``cache=True``), ~0.4 s to import numba and load the cache afterwards.
 
-Exported FMUs pin the numpy path (:func:`use_numpy_path`, called by the FMU adapter on its bundled
-copy): an FMU is extracted to a new folder per instantiation, where a kernel cache would never be
-found again, so every load would compile for seconds.
+Exported FMUs carry this module and the kernels in their bundled package. The FMU adapter decides for
+its copy (docs/performance.md, "FMUs"): extracted by quadfleet into its persistent extraction cache,
+the FMU loads the bundled ``jit_kernels.py`` by path (:func:`use_kernel_file`), so its numba cache
+survives from run to run and the FMU computes exactly what the native components compute; extracted
+by another tool into a fresh folder, where a kernel cache would never be found again, it pins the numpy
+path (:func:`use_numpy_path`).
 """
 
 from __future__ import annotations
@@ -30,31 +33,68 @@ _ON = ("1", "on", "true", "yes")
 _AUTO = ("auto", "")
 _OFF = ("0", "off", "false", "no")
 _loaded: dict[str, ModuleType | None] = {}
+#: how this copy of the package imports its kernels (None: the package's own ``jit_kernels``); "numpy": pinned
+_source: dict[str, object] = {}
+
+
+def _flag() -> str:
+    flag = os.environ.get("QUADFLEET_NUMBA", "").strip().lower()
+    if flag not in _ON + _AUTO + _OFF:
+        from quadfleet.errors import ScenarioError
+
+        raise ScenarioError("QUADFLEET_NUMBA", flag, "expected auto (or unset), 1 or 0")
+    return flag
+
+
+def _import_kernels() -> ModuleType:
+    path = _source.get("file")
+    if path is None:
+        from quadfleet.components import jit_kernels
+
+        return jit_kernels
+    import importlib.util
+    import sys
+
+    name = str(_source["name"])
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, str(path))
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # numba's cache locates a function by its module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
 
 
 def kernels() -> ModuleType | None:
     """The compiled-kernel module, or None for the numpy path (see the module docstring)."""
+    flag = _flag()
+    if flag in _OFF or _source.get("pinned"):
+        return None
     if "module" not in _loaded:
-        flag = os.environ.get("QUADFLEET_NUMBA", "").strip().lower()
-        module = None
-        if flag not in _ON + _AUTO + _OFF:
-            from quadfleet.errors import ScenarioError
-
-            raise ScenarioError("QUADFLEET_NUMBA", flag, "expected auto (or unset), 1 or 0")
-        if flag in _ON or flag in _AUTO:
-            try:
-                from quadfleet.components import jit_kernels as module
-            except ImportError:
-                if flag in _ON:
-                    raise
-                module = None
-        _loaded["module"] = module
-    return _loaded["module"]
+        try:
+            _loaded["module"] = _import_kernels()
+        except ImportError:
+            _loaded["module"] = None
+    module = _loaded["module"]
+    if module is None and flag in _ON:
+        raise ImportError("QUADFLEET_NUMBA=1 but the numba kernels cannot be imported (is numba installed?)")
+    return module
 
 
 def use_numpy_path() -> None:
     """Pin the numpy reference path for this copy of the package, whatever ``QUADFLEET_NUMBA`` says."""
-    _loaded["module"] = None
+    _source["pinned"] = True
+
+
+def use_kernel_file(path: str, module_name: str) -> None:
+    """Import the kernels of this copy from ``path`` under ``module_name`` (the FMU adapter's bundled copy)."""
+    _source.clear()
+    _source.update(file=path, name=module_name)
+    _loaded.clear()
 
 
 def describe() -> str:

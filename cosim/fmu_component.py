@@ -16,6 +16,12 @@ says to rebuild the FMU. The FMU is instantiated and enters initialisation mode 
 so a value the wrapped component rejects fails there, as with the native class, before any log is
 opened.
 
+Extraction: every FMU is unpacked once into quadfleet's extraction cache (:func:`extract_once`, folder
+``extracted/`` of the FMU build cache, one folder per FMU content hash, marked persistent), not into a
+fresh temporary folder per instance: instances of the same FMU share it, and a quadfleet FMU's bundled
+numba kernels keep their compilation cache there, so they load in a fraction of a second from the
+second run on and compute exactly what the native components compute (``fmus/adapter.py``).
+
 The scheduling attributes ``FEEDTHROUGH`` / ``OUTPUTS_AT`` / ``KIND`` come from the FMU's
 ``resources/quadfleet_fmu.json`` (FMUs from elsewhere: feedthrough from the model structure).
 
@@ -28,9 +34,12 @@ parameter), DivergenceError (the plant's reason, so the run stops as "diverged")
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import json
+import os
 import re
 import shutil
+import tempfile
 import weakref
 from collections import deque
 from dataclasses import dataclass
@@ -41,7 +50,7 @@ import numpy as np
 
 from quadfleet.components.interface import Component, Variable
 from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
-from quadfleet.fmus.adapter import CONFIG_FILE, parse_reports
+from quadfleet.fmus.adapter import CONFIG_FILE, PERSISTENT_MARK, parse_reports
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 _ELEMENT = re.compile(r"^(?P<base>[A-Za-z_]\w*)\[(?P<index>\d+(?:,\d+)*)\]$")
@@ -211,7 +220,7 @@ class FmuComponent(Component):
         self.fmi_version = 3 if md.fmiVersion.startswith("3") else 2
         if md.coSimulation is None:
             raise ScenarioError(f"{name}.fmu", str(fmu_path), "not a co-simulation FMU")
-        self._unzip = Path(fmpy.extract(str(self.fmu_path)))
+        self._unzip = extract_once(self.fmu_path)
         self.config = _read_config(self._unzip)
         self.FEEDTHROUGH = bool(self.config.get("feedthrough", _feedthrough_from_structure(md)))
         self.OUTPUTS_AT = self.config.get("outputs_at", "start" if self.FEEDTHROUGH else "end")
@@ -614,7 +623,7 @@ class _FmuState:
 
 
 def _release(fmu: Any, unzip: Path, fatal: list[bool]) -> None:
-    """Free the FMU instance and library and delete its extracted files (also run by the GC).
+    """Free the FMU instance and library (also run by the GC); the extraction stays in the cache.
 
     After a fatal status the instance is left alone (FMI: no further calls), and so is the library.
     """
@@ -623,7 +632,54 @@ def _release(fmu: Any, unzip: Path, fatal: list[bool]) -> None:
             fmu.freeInstance()
         except Exception:  # noqa: BLE001
             pass
-    shutil.rmtree(unzip, ignore_errors=True)
+
+
+#: extractions kept per FMU name (without its trailing build hash); older ones are of older builds
+KEEP_EXTRACTIONS = 4
+_BUILD_HASH = re.compile(r"_[0-9a-f]{12}$")
+
+
+def extraction_cache() -> Path:
+    """Where FMUs are unpacked: ``extracted/`` in the FMU build cache (``fmus.build.default_build_dir``)."""
+    from quadfleet.fmus.build import default_build_dir
+
+    return default_build_dir() / "extracted"
+
+
+def extract_once(fmu_path: Path, cache: Path | None = None) -> Path:
+    """The folder holding the unpacked ``fmu_path``: ``<cache>/<stem>-<sha256 of the file>``, made if absent.
+
+    Made atomically (unpacked into a private temporary folder, marked with :data:`PERSISTENT_MARK`,
+    renamed into place), so concurrent processes never see a half-extracted folder. Every use touches the
+    folder; beyond :data:`KEEP_EXTRACTIONS` per FMU name the least recently used ones are deleted.
+    """
+    import fmpy
+
+    cache = Path(cache) if cache is not None else extraction_cache()
+    digest = hashlib.sha256(Path(fmu_path).read_bytes()).hexdigest()[:16]
+    target = cache / f"{Path(fmu_path).stem}-{digest}"
+    if not (target / PERSISTENT_MARK).is_file():
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".extract-", dir=cache))
+        try:
+            fmpy.extract(str(fmu_path), unzipdir=str(tmp))
+            (tmp / PERSISTENT_MARK).write_text(f"extracted by quadfleet from {Path(fmu_path).name}\n")
+            os.rename(tmp, target)
+        except OSError:
+            if not (target / PERSISTENT_MARK).is_file():  # not a concurrent extraction that won the rename
+                raise
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    os.utime(target)
+    _prune_extractions(cache, _BUILD_HASH.sub("", Path(fmu_path).stem))
+    return target
+
+
+def _prune_extractions(cache: Path, name: str) -> None:
+    found = [d for d in cache.glob(f"{name}*-{'?' * 16}") if _BUILD_HASH.sub("", d.name[:-17]) == name]
+    found.sort(key=lambda d: d.stat().st_mtime_ns, reverse=True)
+    for old in found[KEEP_EXTRACTIONS:]:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def _plain(value: Any) -> Any:

@@ -42,6 +42,9 @@ CONFIG_FILE = "quadfleet_fmu.json"
 ADAPTER_FILE = "quadfleet_adapter.py"
 REPORT_PREFIX = "quadfleet-report: "
 CONFIG_FORMAT = 1
+#: a file of this name in an extraction folder's root marks quadfleet's persistent extraction cache
+#: (``cosim/fmu_component.py``): only there does the bundled package run its compiled kernels
+PERSISTENT_MARK = ".quadfleet-persistent"
 
 #: FMI base types in value-reference order, and the numpy dtype of each type's value buffer.
 FMI_TYPES = ("Real", "Integer", "Boolean", "String")
@@ -87,7 +90,7 @@ def _ours(module_name: str) -> bool:
     return module_name == "quadfleet" or module_name.startswith("quadfleet.")
 
 
-_LOADED: dict[tuple[str, str], tuple[type, Any]] = {}
+_LOADED: dict[tuple[str, str, bool], tuple[type, Any]] = {}
 
 
 def bundle_digest(resources: str) -> str:
@@ -114,7 +117,8 @@ def load_component_class(resources: str, target: str) -> tuple[type, Any]:
     per instance) does not import it again.
     """
     root = os.path.realpath(resources)
-    key = (bundle_digest(root), target)
+    persistent = os.path.isfile(os.path.join(os.path.dirname(root), PERSISTENT_MARK))
+    key = (bundle_digest(root), target, persistent)
     if key in _LOADED:
         return _LOADED[key]
     module_name, _, class_name = target.partition(":")
@@ -127,8 +131,13 @@ def load_component_class(resources: str, target: str) -> tuple[type, Any]:
         if not origin.startswith(root + os.sep):
             raise ImportError(f"the bundled quadfleet package was not found in {root} (got {origin or 'nothing'})")
         errors = importlib.import_module("quadfleet.errors")
-        # the numpy reference path: a kernel cache in a fresh extraction folder is never found again
-        importlib.import_module("quadfleet.components.jit").use_numpy_path()
+        jit = importlib.import_module("quadfleet.components.jit")
+        kernels = os.path.join(root, "quadfleet", "components", "jit_kernels.py")
+        if persistent and os.path.isfile(kernels):
+            # quadfleet's persistent extraction: the bundled kernels, whose numba cache stays next to them
+            jit.use_kernel_file(kernels, f"_quadfleet_fmu_kernels_{key[0][:16]}")
+        else:  # a fresh extraction folder, where a kernel cache would never be found again: numpy
+            jit.use_numpy_path()
         cls = getattr(importlib.import_module(module_name), class_name)
     finally:
         sys.path.remove(root)

@@ -109,8 +109,20 @@ def logs(tmp_path_factory):
         result = run_scenario(load_scenario(None, ["duration=0.5"]), folder / "kernels.mcap", handle_signals=False)
         assert result.status == "completed", result.reason
         out["kernels"] = result.log_path
+        sc = load_scenario(None, ["duration=0.5", *_all("fmu3")])
+        result = run_scenario(sc, folder / "fmu3_kernels.mcap", handle_signals=False)
+        assert result.status == "completed", result.reason
+        out["fmu3_kernels"] = result.log_path
     jit.reset()
     return out
+
+
+def test_fmus_run_the_kernels_bit_for_bit_like_native(logs):
+    """Extracted into quadfleet's persistent cache, the FMUs run their bundled kernels: the native log, exactly."""
+    pytest.importorskip("numba")
+    for topic in ("/signals/plant", "/signals/leader", "/signals/outer", "/signals/inner", "/vehicles/2/outer"):
+        assert compare_topic(logs["kernels"], logs["fmu3_kernels"], topic).max_abs == 0.0, topic
+    assert compare_topic(logs["kernels"], logs["fmu3"], "/signals/plant").max_abs > 0.0  # numpy FMUs: rounding
 
 
 def test_fmus_match_the_default_kernel_path_to_rounding(logs):
