@@ -24,7 +24,9 @@ loops' avoidance at large N (docs/scaling.md, appendix: the prepared patch).
 :func:`neighbour_lists` gives the same pairs as CSR neighbour lists for compiled per-agent loops, and
 :class:`VerletLists` keeps such lists at a radius plus a skin across steps (rebuilt when needed).
 
-:func:`closest_pair` is the O(N) form of the runner's vehicle-vehicle contact check.
+:func:`closest_pair` is the O(N) form of the runner's vehicle-vehicle contact check, and
+:func:`pair_distances2` the candidate pairs with their squared distances, from which the runner's
+``SafetyMonitor`` takes both the contact decision and its distance margin for large fleets.
 """
 
 from __future__ import annotations
@@ -258,6 +260,19 @@ def closest_pair(positions: np.ndarray, radius: float) -> tuple[int, int, float]
     a, b, d2 = a[inside], b[inside], d2[inside]
     k = int(np.lexsort((b, a, d2))[0])
     return int(a[k]), int(b[k]), float(np.sqrt(d2[k]))
+
+
+def pair_distances2(positions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(a, b, d2): the pairs of :func:`close_pairs` (a < b) and their squared distances.
+
+    ``d2 = sum over the axis of (p_a - p_b)^2``, the same operations, in the same order, as the all-pairs
+    broadcast ``diff = p[iu[0]] - p[iu[1]]; (diff * diff).sum(-1)`` computes for that pair, so a decision
+    or a message taken from these values equals the broadcast's bit for bit. Every pair closer than
+    ``radius`` is among them (and some slightly farther ones); a pair not returned is farther than ``radius``.
+    """
+    a, b = close_pairs(positions, radius)
+    diff = positions[a] - positions[b]
+    return a, b, np.add.reduce(diff * diff, -1)
 
 
 def consensus_matrix_sparse(adjacency: np.ndarray, pinning: np.ndarray) -> scipy.sparse.csr_array:

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from quadfleet.components.leader import LeaderReference, leader_reference
+from quadfleet.components import leader as leader_module
+from quadfleet.components.leader import LeaderReference, leader_constants, leader_reference, leader_values
 from quadfleet.errors import ScenarioError
 
 TWO_PI = 2.0 * math.pi
@@ -122,3 +123,90 @@ def test_bad_parameters_raise_scenario_error(params, field):
     with pytest.raises(ScenarioError) as info:
         LeaderReference("leader", params)
     assert info.value.field == field
+
+
+def bits(*arrays) -> bytes:
+    """The exact bytes of the values (distinguishes -0.0 from 0.0, unlike ==)."""
+    return b"".join(np.asarray(a, dtype=float).tobytes() for a in arrays)
+
+
+def step_path_mismatches(leader: LeaderReference, h: float, n_steps: int, every: int = 1) -> list[int]:
+    """Steps k at which do_step(t0 + k h, h) differs in any bit from leader_reference(t0 + k h + h)."""
+    p = leader.params
+    args = (p["origin"], p["velocity"], p["sine_amplitude"], p["sine_frequency"])
+    out = leader.outputs
+    bad = []
+    for k in range(0, n_steps, every):
+        t = 0.0 + k * h  # as the master forms it
+        leader.do_step(t, h)
+        want = leader_reference(t + h, *args)
+        if bits(out["leader_position"], out["leader_velocity"], out["leader_acceleration"]) != bits(*want):
+            bad.append(k)
+    return bad
+
+
+def test_step_path_is_bit_identical_over_the_whole_paper_sim1_run():
+    # paper-sim1 (and every built-in scenario: they share this leader): 75 s at 1 ms, every step
+    leader = make_leader(0.0)
+    assert bits(*(leader.outputs[k] for k in leader.outputs)) == bits(*leader._evaluate(0.0))
+    assert step_path_mismatches(leader, 0.001, 75_000) == []
+
+
+@pytest.mark.parametrize("use_libm", [True, False])
+@pytest.mark.parametrize(
+    "params",
+    [
+        # the FMU equivalence test's leader
+        {"origin": [1.0, 2.0, 3.0], "sine_amplitude": [-0.1, 0.2, 0.0], "sine_frequency": [0.5, 2.0, 0.0]},
+        # negative and zero entries everywhere (signed zeros), fast and slow sines
+        {
+            "origin": [-3.5, 0.0, 1e-3],
+            "velocity": [-2.5, 0.0, 7.25],
+            "sine_amplitude": [0.0, -3.0, 1e-6],
+            "sine_frequency": [0.0, 40.0, 1e-4],
+        },
+    ],
+)
+def test_step_path_is_bit_identical_for_other_settings(params, use_libm, monkeypatch):
+    leader = make_leader(0.0, **params)
+    monkeypatch.setattr(leader, "_libm", use_libm)  # also the numpy-sine fallback of other platforms
+    assert step_path_mismatches(leader, 0.001, 200_000, every=17) == []
+    assert step_path_mismatches(make_leader(0.0, **params), 0.0137, 3_000) == []
+
+
+def test_leader_values_by_hand():
+    # origin [1,0,0], velocity [0,0,1], amplitude [0,2,0] at 0.5 rad/s, t = pi: as the printed case above
+    c = leader_constants([1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 2.0, 0.0], [0.0, 0.5, 0.0])
+    for use_libm in (True, False):
+        p, v, a = leader_values(math.pi, c, use_libm)
+        np.testing.assert_allclose(p, [1.0, 2.0, math.pi], atol=1e-15)
+        np.testing.assert_allclose(v, [0.0, 0.0, 1.0], atol=1e-15)
+        np.testing.assert_allclose(a, [0.0, -0.5, 0.0], atol=1e-15)
+
+
+def test_platform_check_agrees_with_a_direct_comparison():
+    x = leader_module._CHECK_ARGS
+    direct = all(float(np.sin(np.array([v, 0.0, 0.0]))[0]) == math.sin(v) for v in x[::5])
+    if leader_module.libm_matches_numpy():  # a match on the whole sample implies one on any part of it
+        assert direct
+    assert LeaderReference("leader")._libm is leader_module.libm_matches_numpy()
+
+
+def test_platform_check_detects_a_one_ulp_difference(monkeypatch):
+    odd = float(leader_module._CHECK_ARGS[1234])
+
+    class OneUlpOff:
+        """libm as it would be on a platform whose numpy sine differs in one last bit."""
+
+        @staticmethod
+        def sin(v):
+            return math.nextafter(math.sin(v), 2.0) if v == odd else math.sin(v)
+
+        cos = staticmethod(math.cos)
+
+    monkeypatch.setattr(leader_module, "_LIBM_MATCHES", None)
+    monkeypatch.setattr(leader_module, "math", OneUlpOff)
+    assert leader_module.libm_matches_numpy() is False
+    leader = make_leader(0.0)
+    assert leader._libm is False  # falls back to numpy's sine, still bit-identical to leader_reference
+    assert step_path_mismatches(leader, 0.001, 20_000, every=7) == []

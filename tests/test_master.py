@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from quadfleet.components.interface import Component, ParameterSpec, var
+from quadfleet.cosim import master as master_module
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.system import Connection, SystemDescription, check_system
 from quadfleet.errors import ComponentError, ConnectionError_
@@ -227,3 +228,146 @@ def test_optional_input_may_stay_unconnected():
     comps = {"plant": Integrator("plant"), "ctrl": WithOptional("ctrl")}
     with pytest.raises(ConnectionError_, match="input 'ctrl.x' is not connected"):
         check_system(SystemDescription(comps, [Connection("ctrl.u", "plant.u")], step=0.1, order=["plant", "ctrl"]))
+
+
+# --- the planned step path (issue 6) against the plain algorithm ---------------------------------------
+
+
+class PlainMaster(Master):
+    """The step of the master before the copy plans: due list, np.copyto per connection, one call each."""
+
+    def _plain_inputs(self, name):
+        for dst, src, _same in self.transfers[name]:
+            np.copyto(dst, src)
+
+    def step(self):
+        k = self.k
+        t = self.t0 + k * self.h
+        due = [n for n in self.order if k % self.rates[n] == 0]
+        if self._jacobi:
+            for name in due:
+                self._plain_inputs(name)
+            for name in due:
+                self._step_component(name, t, self.rates[name] * self.h)
+        else:
+            for name in due:
+                self._plain_inputs(name)
+                self._step_component(name, t, self.rates[name] * self.h)
+        self.k = k + 1
+        return due
+
+
+class Counter(Component):
+    """Counts its steps (an int64 output, fed to a float input) and echoes a float input as a (3,) row."""
+
+    FEEDTHROUGH = False
+    OUTPUTS_AT = "end"
+
+    def _declare(self):
+        return [
+            var("level", "input", (), "m", "level"),
+            var("n", "output", (), "1", "steps", dtype="int64"),
+            var("row", "output", (3,), "m", "level, level^2, -level"),
+        ]
+
+    def _step(self, t, h):
+        x = float(self.inputs["level"])
+        self.outputs["n"][...] += 1
+        self.outputs["row"][...] = (x, x * x, -x)
+
+
+class Mixer(Component):
+    """u = -k x + 0.01 n + row[1] (a controller fed by an int64 output and a slice)."""
+
+    PARAMETERS = (ParameterSpec("k", 1.0, "1/s", "gain"),)
+
+    def _declare(self):
+        return [
+            var("x", "input", (), "m", "measured"),
+            var("n", "input", (), "1", "counter"),
+            var("r", "input", (2,), "m", "two entries of the counter's row"),
+            var("u", "output", (), "m/s", "command"),
+        ]
+
+    def _law(self):
+        return -self.params["k"] * self.inputs["x"] + 0.01 * self.inputs["n"] + self.inputs["r"][1]
+
+    def _initialize(self, t0):
+        self.outputs["u"][...] = self._law()
+
+    def _step(self, t, h):
+        self.outputs["u"][...] = self._law()
+
+
+def three_component_system(scheme, rates, order=("ctrl", "plant", "counter")):
+    comps = {
+        "plant": Integrator("plant", {"x0": 1.0}),
+        "ctrl": Mixer("ctrl", {"k": 2.0}),
+        "counter": Counter("counter"),
+    }
+    conns = [
+        Connection("plant.x", "ctrl.x"),
+        Connection("counter.n", "ctrl.n"),  # int64 -> float64: np.copyto's cast
+        Connection("counter.row[1:3]", "ctrl.r"),
+        Connection("ctrl.u", "plant.u"),
+        Connection("plant.x", "counter.level"),
+    ]
+    return SystemDescription(comps, conns, step=0.05, scheme=scheme, order=list(order), rates=rates)
+
+
+def snapshot_bytes(system):
+    return b"".join(
+        a.tobytes() for name in sorted(system.components) for a in system.components[name].outputs.values()
+    ) + b"".join(a.tobytes() for name in sorted(system.components) for a in system.components[name].inputs.values())
+
+
+@pytest.mark.parametrize("scheme", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize(
+    "rates, order",
+    [
+        ({}, ("ctrl", "plant", "counter")),
+        ({"ctrl": 3, "counter": 2}, ("ctrl", "plant", "counter")),
+        ({"plant": 2, "counter": 5}, ("counter", "plant", "ctrl")),
+    ],
+)
+@pytest.mark.parametrize("table_max", [4096, 1])  # tabulated schedule, and computed point by point
+def test_planned_step_equals_the_plain_algorithm(scheme, rates, order, table_max, monkeypatch):
+    monkeypatch.setattr(master_module, "SCHEDULE_TABLE_MAX", table_max)
+    fast_sys, plain_sys = three_component_system(scheme, rates, order), three_component_system(scheme, rates, order)
+    fast, plain = Master(fast_sys), PlainMaster(plain_sys)
+    assert (fast._table is None) == (table_max == 1 and fast._period > 1)
+    fast.initialize(0.0)
+    plain.initialize(0.0)
+    assert snapshot_bytes(fast_sys) == snapshot_bytes(plain_sys)
+    for _ in range(47):
+        assert fast.step() == plain.step()
+        assert snapshot_bytes(fast_sys) == snapshot_bytes(plain_sys)  # every input and output, bit for bit
+        assert fast.last_step == plain.last_step and fast.time == plain.time
+    r = int(rates.get("counter", 1))
+    assert int(fast_sys.components["counter"].outputs["n"]) == (47 + r - 1) // r  # due at k = 0, r, 2 r, ...
+
+
+def test_a_cast_numpy_refuses_still_fails_at_initialisation():
+    class IntIn(Gain):
+        def _declare(self):
+            return [var("x", "input", (), "m", "measured", dtype="int64"), var("u", "output", (), "m/s", "command")]
+
+    comps = {"plant": Integrator("plant"), "ctrl": IntIn("ctrl")}
+    conns = [Connection("plant.x", "ctrl.x"), Connection("ctrl.u", "plant.u")]
+    m = Master(SystemDescription(comps, conns, step=0.1, order=["ctrl", "plant"]))
+    with pytest.raises(ComponentError, match=r"component 'ctrl'.*initialisation failed: .*Cannot cast"):
+        m.initialize()
+
+
+def test_the_step_calls_the_components_current_do_step():
+    # benchmarks/bench_components.py wraps do_step after building the master: the wrapper must be called
+    system = toy("gauss-seidel")
+    m = Master(system)
+    m.initialize()
+    calls = []
+    plant = system.components["plant"]
+    inner = plant.do_step
+    plant.do_step = lambda t, h: (calls.append((t, h)), inner(t, h))
+    m.step()
+    m.step()
+    assert calls == [(0.0, 0.1), (0.1, 0.1)]
