@@ -7,7 +7,8 @@ Prints Markdown tables (docs/scaling.md):
 
 1. per call, at the generated scenario's initial positions (perturbed lattice, a few pairs inside the
    repulsion band) and in the exact formation (no pair inside): the dense all-pairs repulsion
-   ``avoidance.vehicle_apf``, the outer loops' ``OuterSetup.avoidance_or_none`` as built for that N, the
+   ``avoidance.vehicle_apf``, the outer loops' ``OuterSetup.avoidance_or_none`` as built for that N (the
+   (N, K + N) gate below ``outer_common.SPARSE_MIN_AGENTS`` followers, the neighbour search from there), the
    sparse ``neighbours.avoidance_sparse`` / ``vehicle_apf_sparse``, the consensus product ``H @ xi`` dense
    and CSR, and the runner's contact check (``SafetyMonitor.check``) against ``neighbours.closest_pair``;
 2. us per ``do_step`` of each component of ``grid_scenario(N)`` (after 20 warm-up steps, no logging);

@@ -108,5 +108,6 @@ def describe() -> str:
 
 
 def reset() -> None:
-    """Forget the decision (tests switch ``QUADFLEET_NUMBA`` between runs); components decide at init."""
+    """Forget the imported kernels and any pin (tests fake a missing numba); components decide at init."""
     _loaded.clear()
+    _source.clear()

@@ -107,13 +107,19 @@ def _clamped_barrier(d, r, R, clamp):
 
 # --- outer loop --------------------------------------------------------------------------------------------
 @_jit
-def outer_evaluate(p, v, p0, v0, a0, H, D, C, r_in, r_out, pair_w, known, pin, m_over_d, w_obs, w_rep, prm,
-                   y, n_gain, sigma, f_bar, U, rho_o, y_o, y_dot_o, n_o, sigma_o, f_bar_o, avoid_o,
-                   switch):  # fmt: skip
+def outer_evaluate(p, v, p0, v0, a0, H_ptr, H_idx, H_val, D, C, r_in, r_out, pair_w, nb_ptr, nb_idx, known,
+                   pin, m_over_d, w_obs, w_rep, prm, y, n_gain, sigma, f_bar, U, rho_o, y_o, y_dot_o, n_o, sigma_o,
+                   f_bar_o, avoid_o, switch):  # fmt: skip
     """OuterAftntsc.evaluate (regularised phi, no attraction): U and the internals outputs; switch for advance.
 
     formation.local_errors, sliding.fixed_time_core, OuterSetup.avoidance (obstacles then vehicles, only
     pairs inside their band), sliding.phi, sliding.reaching_smooth, the bracket of spec §2.7.
+    ``H`` is CSR (``H_ptr``, ``H_idx`` ascending, ``H_val``) and the repulsion visits the candidate
+    neighbours ``nb_idx[nb_ptr[j]:nb_ptr[j + 1]]`` (ascending, a superset of the pairs within R_c:
+    ``neighbours.VerletLists``, or every pair with a non-zero weight), so both sums add the same non-zero
+    terms in the same order as loops over all i: the same result bit for bit (a sum that starts at +0
+    never becomes -0, so the skipped ``0 * x`` terms change nothing for finite x), in O(N) per step
+    for a sparse graph and bounded density.
     ``prm`` = [k1, k2, nu_e, iota1, eps_y, c1, c3, lam1, lam2, nu0, clamp, R_d, R_c].
     """
     k1, k2, nu, iota1, eps, c1, c3 = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
@@ -155,7 +161,8 @@ def outer_evaluate(p, v, p0, v0, a0, H, D, C, r_in, r_out, pair_w, known, pin, m
         any_rep = False
         S[:] = 0.0
         Sd[:] = 0.0
-        for i in range(n):
+        for q in range(nb_ptr[j], nb_ptr[j + 1]):
+            i = nb_idx[q]
             w = pair_w[j, i]
             if w == 0.0:
                 continue
@@ -187,9 +194,10 @@ def outer_evaluate(p, v, p0, v0, a0, H, D, C, r_in, r_out, pair_w, known, pin, m
         for c in range(3):
             sp = 0.0
             sv = 0.0
-            for i in range(n):
-                sp += H[j, i] * xi[i, c]
-                sv += H[j, i] * vi[i, c]
+            for q in range(H_ptr[j], H_ptr[j + 1]):
+                i = H_idx[q]
+                sp += H_val[q] * xi[i, c]
+                sv += H_val[q] * vi[i, c]
             ep[c] = sp
             ev[c] = sv
         _fixed_time_core(ep, ev, k1, k2, nu, core, beta1)

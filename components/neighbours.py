@@ -19,7 +19,7 @@ per product instead of O(N^2) (docs/scaling.md: 32 us dense vs 8 us CSR per prod
 0.7 vs 3 us at N = 6).
 
 :func:`avoidance_sparse` is the whole APF (obstacles + repulsion) in that form, the drop-in for the outer
-loops' avoidance at large N (docs/scaling.md, appendix: the prepared patch).
+loops' avoidance at large N (``OuterSetup`` uses it from ``SPARSE_MIN_AGENTS`` followers; docs/scaling.md).
 
 :func:`neighbour_lists` gives the same pairs as CSR neighbour lists for compiled per-agent loops, and
 :class:`VerletLists` keeps such lists at a radius plus a skin across steps (rebuilt when needed).
@@ -278,7 +278,9 @@ def pair_distances2(positions: np.ndarray, radius: float) -> tuple[np.ndarray, n
 def consensus_matrix_sparse(adjacency: np.ndarray, pinning: np.ndarray) -> scipy.sparse.csr_array:
     """H = L + B = diag(sum_i a_ji + b_j) - A (spec §1.4) as a CSR matrix; build it once.
 
-    Equal entry by entry to ``formation.consensus_matrix``; a product ``H @ x`` costs O(edges).
+    Equal entry by entry to ``formation.consensus_matrix`` for integer weights; with other weights the
+    degree sums may differ in the last bit (a different summation order), which is why ``OuterSetup``
+    converts its dense ``H`` instead. A product ``H @ x`` costs O(edges).
     """
     A = scipy.sparse.csr_array(np.asarray(adjacency, dtype=float))
     degree = np.asarray(A.sum(axis=1)).ravel() + np.asarray(pinning, dtype=float)

@@ -32,19 +32,24 @@ advances y, n, σ, F̄ to t + h by forward Euler (the gains with the overshoot-f
 Gauss–Seidel order outer → inner → plant this has no exchange delay. ``exit_initialization_mode`` writes
 the same outputs for t0 without advancing the states.
 
-Speed: with ``QUADFLEET_NUMBA=1`` (``components/jit.py``) ``do_step`` runs the same law as two numba
-kernels (``jit_kernels.outer_evaluate`` / ``outer_advance``) for the regularised φ without attraction;
-the numpy methods here remain the reference and the default.
+Speed: with the numba kernels (``components/jit.py``, the default when numba is installed) ``do_step`` runs
+the same law as two compiled kernels (``jit_kernels.outer_evaluate`` / ``outer_advance``) for the regularised
+φ without attraction; the numpy methods here remain the reference. The kernel takes H in CSR and the
+repulsion candidates as neighbour lists: all pairs below ``outer_common.SPARSE_MIN_AGENTS`` followers,
+``neighbours.VerletLists`` (R_c plus ``NEIGHBOUR_SKIN``) from there, O(N) per step and bit-identical to the
+all-pairs loops (docs/scaling.md).
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse
 
-from quadfleet.components import jit, sliding
+from quadfleet.components import jit, neighbours, sliding
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.components.outer_common import (
     BRANCH_NO_LINK,
+    NEIGHBOUR_SKIN,
     CommandOutput,
     OuterSetup,
     outer_parameter_specs,
@@ -234,6 +239,14 @@ def strip_control_terms(
     return singular, reach, in_strip, off
 
 
+def _csr_lists(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(indptr, indices), int64, of the True entries of an (N, N) mask, each row's columns ascending."""
+    rows, cols = np.nonzero(mask)  # row-major: rows, then columns, ascending
+    indptr = np.zeros(len(mask) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=len(mask)), out=indptr[1:])
+    return indptr, cols.astype(np.int64)
+
+
 class OuterAftntsc(Component):
     """The AFTNTSC formation controller for N followers (spec §2), sample-and-hold at the step h.
 
@@ -401,7 +414,32 @@ class OuterAftntsc(Component):
         self._k_switch = np.zeros((s.n, 3))
         self._k_none = np.zeros(s.n, dtype=bool)
         self._k_h = None
+        self._k_H = None  # (H object, its CSR arrays): rebuilt when OuterSetup.apply_links replaces H
+        if s.sparse:  # candidates within R_c + skin, rebuilt when some follower has moved skin / 2
+            self._k_lists = neighbours.VerletLists(s.repulsion_outer, NEIGHBOUR_SKIN)
+            self._k_pairs = None
+        else:  # constant: every pair with a non-zero weight, rows ascending (the all-pairs loop)
+            self._k_lists = None
+            self._k_pairs = _csr_lists(s.pair_weights != 0.0)
         self._kernels = kernels
+
+    def _kernel_graph(self) -> tuple[np.ndarray, ...]:
+        """(H_ptr, H_idx, H_val, nb_ptr, nb_idx) for ``outer_evaluate``: H in CSR, the repulsion candidates.
+
+        The CSR arrays hold the entries of the current ``H`` (the fixed graph's: the kernels run only
+        while every link is up) and the candidate lists a superset of the pairs within R_c in ascending
+        order, so the kernel adds the same non-zero terms in the same order as loops over all i: the
+        cache changes the cost, never the values, and is no part of the state (docs/scaling.md).
+        """
+        s = self._setup
+        if self._k_H is None or self._k_H[0] is not s.H:
+            Hc = s.H if s.sparse else scipy.sparse.csr_array(s.H)
+            Hc.sort_indices()
+            ptr = Hc.indptr.astype(np.int64)
+            idx = Hc.indices.astype(np.int64)
+            self._k_H = (s.H, ptr, idx, Hc.data.astype(float))
+        nb = self._k_pairs if self._k_lists is None else self._k_lists.lists(self.inputs["position"])
+        return (*self._k_H[1:], *nb)
 
     def _step_compiled(self, h: float) -> None:
         """:meth:`evaluate`, the command output and :meth:`_advance` with ``jit_kernels`` (see ``jit``)."""
@@ -415,12 +453,14 @@ class OuterAftntsc(Component):
         # the states are replaced, not changed in place, as on the numpy path
         y, n_gain = np.array(self.y, dtype=float), np.array(self.n_gain, dtype=float)
         sigma, f_bar = np.array(self.sigma, dtype=float), np.array(self.f_bar, dtype=float)
+        H_ptr, H_idx, H_val, nb_ptr, nb_idx = self._kernel_graph()
         self._kernels.outer_evaluate(
             inp["position"], inp["velocity"], inp["leader_position"], inp["leader_velocity"],
-            inp["leader_acceleration"], s.H, s.offsets, s.obstacle_centers, s.obstacle_inner, s.obstacle_outer,
-            s.pair_weights, self._known, self._k_pin, self._k_m_over_d, s.obstacle_weight, s.repulsion_weight,
-            self._k_eval, y, n_gain, sigma, f_bar, self._k_U, out["rho"], out["y"], out["y_dot"], out["n_gain"],
-            out["sigma"], out["switch_filtered"], out["avoidance"], self._k_switch,
+            inp["leader_acceleration"], H_ptr, H_idx, H_val, s.offsets, s.obstacle_centers, s.obstacle_inner,
+            s.obstacle_outer, s.pair_weights, nb_ptr, nb_idx, self._known, self._k_pin, self._k_m_over_d,
+            s.obstacle_weight, s.repulsion_weight, self._k_eval, y, n_gain, sigma, f_bar, self._k_U, out["rho"],
+            out["y"], out["y_dot"], out["n_gain"], out["sigma"], out["switch_filtered"], out["avoidance"],
+            self._k_switch,
         )  # fmt: skip
         out["branch"].fill(0)
         limited = self._command.step(self._k_U, inp["quaternion"], h, out, inp["position"], inp["velocity"])

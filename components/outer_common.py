@@ -12,7 +12,9 @@ so that the contract of ``docs/architecture.md`` is implemented once:
 - :func:`outer_variables` — the shared input/output ports (method internals are appended by the caller);
 - :class:`OuterSetup` — the constants derived from the parameters (``d_bar``, pair weights, ...), the
   avoidance APF of spec §2.3 (R-a) with a cheap distance gate, and the consensus force structure
-  ``U = (m/d_bar)[d_bar g e3 - b v0_dot - e_v_dot_des]`` of spec §2.7 / §5;
+  ``U = (m/d_bar)[d_bar g e3 - b v0_dot - e_v_dot_des]`` of spec §2.7 / §5; from
+  :data:`SPARSE_MIN_AGENTS` followers ``H`` is CSR and the avoidance a neighbour search
+  (``components/neighbours.py``), O(N) per step (docs/scaling.md);
 - :class:`LinkHold` — the receiver's memory of the last message every link delivered, for
   ``on_link_failure = "hold"`` (docs/faults.md; the default "drop" switches to the active graph in
   :meth:`OuterSetup.apply_links` instead);
@@ -28,8 +30,9 @@ from collections import deque
 from typing import Any
 
 import numpy as np
+import scipy.sparse
 
-from quadfleet.components import avoidance, formation
+from quadfleet.components import avoidance, formation, neighbours
 from quadfleet.components.attitude_command import AttitudeCommandShaper, vecdot
 from quadfleet.components.interface import ParameterSpec, Variable, var
 from quadfleet.errors import ScenarioError
@@ -53,6 +56,12 @@ AVOIDANCE_WEIGHT = [0.001, 0.0015, 0.0015]  # f1 = f2 of spec §4.1
 #: what a failed link means to the receiver (parameter ``on_link_failure``, docs/faults.md): "drop" the
 #: neighbour from the law (the active graph), or "hold" the last value it delivered (zero-order hold)
 LINK_FAILURE_MODES = ("drop", "hold")
+#: from this many followers :class:`OuterSetup` takes the neighbour-search forms (``H`` in CSR, the avoidance
+#: from the pairs within the bands, ``neighbours.avoidance_sparse``): O(N) per step instead of O(N^2); the
+#: numpy gate and the sparse search cost the same near N = 32 (docs/scaling.md)
+SPARSE_MIN_AGENTS = 32
+#: skin (m) of the neighbour lists the compiled AFTNTSC outer kernel keeps across steps (``neighbours.VerletLists``)
+NEIGHBOUR_SKIN = 0.5
 
 
 def ring_adjacency(n: int) -> np.ndarray:
@@ -550,7 +559,13 @@ class LinkHold:
 
 
 class OuterSetup:
-    """Constants derived once from the validated shared parameters, plus the shared outer-loop math."""
+    """Constants derived once from the validated shared parameters, plus the shared outer-loop math.
+
+    :attr:`sparse` (N >= :data:`SPARSE_MIN_AGENTS`): ``H`` (fixed or active graph) is a
+    ``scipy.sparse.csr_array`` and :meth:`avoidance_or_none` searches the pairs within the bands
+    (``neighbours.avoidance_sparse``); below, the dense ``H`` and the (N, K + N) gate. Either form gives
+    the same terms; only the order of the sums differs (docs/scaling.md).
+    """
 
     def __init__(self, params: dict[str, Any]):
         self.n = n = params["n_agents"]
@@ -578,7 +593,10 @@ class OuterSetup:
         else:
             self.pair_weights = self.adjacency.copy()
         self._pair_mask = self.pair_weights != 0.0
-        self.H = formation.consensus_matrix(self.adjacency, self.pinning)  # spec §1.4, built once
+        #: neighbour-search forms from SPARSE_MIN_AGENTS followers (docs/scaling.md): H in CSR, sparse avoidance
+        self.sparse = n >= SPARSE_MIN_AGENTS
+        self._sparse_mask = None if params["repulsion_pairs"] == "all" else self.pair_weights
+        self.H = self._consensus(formation.consensus_matrix(self.adjacency, self.pinning))  # spec §1.4, built once
         # the active graph (docs/faults.md, "drop the neighbour"): the fixed graph while every link is up
         self._nominal = (self.H, self.d_bar, self._neg_m_over_d, self._neg_mb_over_d)
         self.active_adjacency = self.adjacency
@@ -589,14 +607,31 @@ class OuterSetup:
         self._last_links: tuple[np.ndarray, np.ndarray] | None = None  # the inputs the active graph is of
         k = len(self.obstacle_centers)
         self._k = k
-        # distance gate: squared outer radius per (follower, point), 0 where a pair never acts
-        self._points = np.vstack([self.obstacle_centers, np.zeros((n, 3))])
-        self._gate = np.hstack(
-            [
-                np.broadcast_to(self.obstacle_outer**2, (n, k)),
-                np.where(self.pair_weights > 0.0, self.repulsion_outer**2, 0.0),
-            ]
-        )
+        # distance gate: squared outer radius per (follower, point), 0 where a pair never acts (not built
+        # for the sparse forms: avoidance_or_none searches the pairs instead of gating all of them)
+        self._points = self._gate = None
+        if not self.sparse:
+            self._points = np.vstack([self.obstacle_centers, np.zeros((n, 3))])
+            self._gate = np.hstack(
+                [
+                    np.broadcast_to(self.obstacle_outer**2, (n, k)),
+                    np.where(self.pair_weights > 0.0, self.repulsion_outer**2, 0.0),
+                ]
+            )
+
+    def _consensus(self, H: np.ndarray) -> np.ndarray | scipy.sparse.csr_array:
+        """``H`` as the law uses it: the dense (N, N) array below :data:`SPARSE_MIN_AGENTS`, CSR from there.
+
+        The CSR matrix is converted from the dense one, so it holds the same entries bit for bit (the
+        degrees are numpy's row sums, as in :attr:`d_bar`; ``neighbours.consensus_matrix_sparse`` sums
+        them in another order, which can differ in the last bit for non-integer weights). ``H @ xi`` in
+        ``formation.local_errors_from_matrix`` works unchanged on either (O(edges) for CSR).
+        """
+        if not self.sparse:
+            return H
+        Hc = scipy.sparse.csr_array(H)
+        Hc.sort_indices()
+        return Hc
 
     def apply_links(self, link_active: np.ndarray, leader_link_active: np.ndarray) -> bool:
         """Switch ``H``, ``d_bar`` and the force factors to the active graph; True when every link is up.
@@ -630,7 +665,7 @@ class OuterSetup:
         A = self.adjacency * link_active
         b = self.pinning * leader_link_active
         d = A.sum(axis=1) + b
-        self.H = np.diag(d) - A  # formation.consensus_matrix, same operations
+        self.H = self._consensus(np.diag(d) - A)  # formation.consensus_matrix, same operations
         self.d_bar = d
         iso = d <= 0.0
         self.isolated = iso if iso.any() else None
@@ -717,7 +752,16 @@ class OuterSetup:
         the full evaluation: the result equals ``avoidance.obstacle_apf`` + ``avoidance.vehicle_apf`` bit
         for bit (the other pairs add exact zeros), at a fraction of the ~100 us of the two full (N, K) and
         (N, N) evaluations.
+
+        From :data:`SPARSE_MIN_AGENTS` followers: ``neighbours.avoidance_sparse`` (an (N, K) gate for the
+        obstacles, a k-d tree search for the vehicle pairs within R_c), O(N K + N) instead of the O(N (K +
+        N)) gate; the same terms summed in another order (equal to 1e-12 of the largest, docs/scaling.md).
         """
+        if self.sparse:
+            return neighbours.avoidance_sparse(
+                p, v, self.obstacle_centers, self.obstacle_inner, self.obstacle_outer, self.obstacle_weight,
+                self.repulsion_inner, self.repulsion_outer, self.repulsion_weight, self.clamp, self._sparse_mask,
+            )  # fmt: skip
         k = self._k
         self._points[k:] = p
         diff = p[:, None, :] - self._points[None, :, :]
