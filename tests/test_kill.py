@@ -70,7 +70,7 @@ def test_sigkilled_run_is_analysed_up_to_the_last_complete_chunk(tmp_path, seed)
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the log did not grow"
             time.sleep(0.05)
-        time.sleep(rng.uniform(0.0, 2.0))  # the random moment
+        time.sleep(rng.uniform(0.0, 0.5))  # the random moment (a run passes ~10 simulated s per wall s)
         assert proc.poll() is None, "the run ended before it could be killed"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
@@ -104,4 +104,4 @@ def test_sigkilled_run_is_analysed_up_to_the_last_complete_chunk(tmp_path, seed)
     assert r["min_separation"] is not None and r["min_separation"]["value_m"] > 0.0
     assert r["min_obstacle_distance"] is not None
     assert r["peak_thrust_N"] is not None and r["peak_torque_Nm"] is not None
-    assert not r["window_complete"]  # the 15 s window was cut short by the kill
+    assert r["window_complete"] == (r["last_sample_s"] >= 15.0)  # the 15 s window, unless the kill came later
