@@ -82,8 +82,21 @@ class LogData:
         return self.metadata.get("run")
 
     def require(self, topic: str, *names: str) -> Series:
-        """The series of ``topic`` with the given fields, or :class:`LogFormatError` naming what is missing."""
+        """The series of ``topic`` with the given fields, or :class:`LogFormatError` naming what is missing.
+
+        Without a message of ``topic`` the error says why: the log is incomplete (cut or damaged: its
+        channels are declared at the start, so a file cut before the first complete chunk names the topic
+        but holds none of its messages), the topic is declared but empty, or the log does not have it.
+        """
         if topic not in self.series or len(self.series[topic]) == 0:
+            if not self.complete:
+                where = f": {_cut_detail(self.warnings)}" if self.warnings else ""
+                raise LogFormatError(
+                    f"{self.path}: the log was cut or damaged (incomplete{where}) before any '{topic}' message "
+                    "could be read; nothing to analyse"
+                )
+            if topic in self.topics:
+                raise LogFormatError(f"{self.path}: the topic '{topic}' is in the log but has no messages")
             have = ", ".join(sorted(t for t in self.topics if t.startswith("/signals/"))) or "none"
             raise LogFormatError(f"{self.path}: no '{topic}' messages (signal topics in the log: {have})")
         s = self.series[topic]
@@ -91,6 +104,14 @@ class LogData:
         if missing:
             raise LogFormatError(f"{self.path}: topic '{topic}' has no field(s) {', '.join(missing)}")
         return s
+
+
+def _cut_detail(warnings: list[str]) -> str:
+    """The reader's first warning (where the file stops) without its "analysing what was read" tail."""
+    text = warnings[0]
+    for tail in (": analysing what was read", ", analysing what was read", "; stopped reading there"):
+        text = text.removesuffix(tail)
+    return text
 
 
 # --- per-channel sinks ----------------------------------------------------------------------------------

@@ -312,13 +312,23 @@ def population_statistics(values: Iterable[float | None]) -> PopulationStatistic
 
     ``None``, NaN and infinite entries (runs that never converged) are failures: counted, not
     averaged (spec §6.1, §6.3). With no valid value the statistics are NaN.
+
+    Equal values give exactly x̄ = x and s² = 0 (the rounded mean of twenty 4.7 s is 4.700000000000001,
+    whose plain two-pass variance is 7.9e-31). Otherwise the corrected two-pass formula around the
+    accurately summed mean, s² = (Σd² − (Σd)²/n)/n with d = x − x̄ (``math.fsum``): the second term
+    removes the error of the rounded mean, and the result is never below 0.
     """
     raw = [math.nan if v is None else float(v) for v in values]
     x = np.array(raw, dtype=float)
     ok = x[np.isfinite(x)]
     failures = int(len(x) - len(ok))
-    if len(ok) == 0:
+    n = len(ok)
+    if n == 0:
         return PopulationStatistics(0, failures, math.nan, math.nan, math.nan, math.nan)
-    mean = float(ok.mean())
-    var = float(((ok - mean) ** 2).mean())
-    return PopulationStatistics(len(ok), failures, mean, var, float(ok.min()), float(ok.max()))
+    lo, hi = float(ok.min()), float(ok.max())
+    if lo == hi:
+        return PopulationStatistics(n, failures, lo, 0.0, lo, hi)
+    mean = min(max(math.fsum(ok) / n, lo), hi)
+    d = ok - mean
+    var = max((math.fsum(d * d) - math.fsum(d) ** 2 / n) / n, 0.0)
+    return PopulationStatistics(n, failures, mean, var, lo, hi)

@@ -444,9 +444,9 @@ def plot_logs(paths: Sequence[str | Path], outdir: str | Path, warn: Callable[[s
     (``comparison_<figure>.png``) into ``outdir``; returns the paths written. ``warn`` receives the
     readers' warnings (truncated or damaged logs are plotted as far as they could be read)."""
     outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
     paths = [Path(p) for p in paths]
     runs = [load_run(p, PLOT_FIELDS) for p in paths]
+    outdir.mkdir(parents=True, exist_ok=True)  # only once every log was read: a bad log leaves no folder
     for path, run in zip(paths, runs):
         for w in run.log.warnings:
             if warn is not None:

@@ -15,6 +15,7 @@ be ≈ δ and say nothing about the steady state).
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,50 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
+def round_significant(x: float | None, digits: int = 9) -> float | None:
+    """``x`` rounded to ``digits`` significant digits (None for None or non-finite): a rate computed as
+    1 / median step (999.9999999999991 Hz from 1 ms steps) is reported as the 1000.0 Hz it is."""
+    x = _num(x)
+    return None if x is None else float(f"{x:.{digits}g}")
+
+
+def end_summary(status: str, t_end: float | None, failed_at: float | None = None, duration: float | None = None) -> str:
+    """How a run ended, in the words both ``quadfleet run`` and ``quadfleet analyze`` print.
+
+    ``t_end`` is the last completed time; ``failed_at`` the time the failure names. A divergence found
+    inside a step (the plant's health check) names the end of the failing (sub-)step, after ``t_end``:
+    "diverged in the step from 0.240 s (failing at t = 0.260 s), 0.240 s completed", so the two
+    times cannot be mistaken for two divergences. Otherwise (a crash found in the last completed state,
+    a component error at the start of its step, a completed or interrupted run) one time is enough:
+    "diverged at t = 0.260 s". ``duration`` adds " of D s".
+    """
+    of = f" of {duration:g} s" if duration is not None else ""
+    if t_end is None or not math.isfinite(t_end):
+        return f"{status} (end time unknown)"
+    if failed_at is not None and math.isfinite(failed_at) and failed_at > t_end + metrics.TIME_EPS:
+        return (
+            f"{status} in the step from {t_end:.3f} s (failing at t = {failed_at:.3f} s), {t_end:.3f} s{of} completed"
+        )
+    return f"{status} at t = {t_end:.3f} s{of}"
+
+
+#: the time in a :class:`quadfleet.errors.DivergenceError` message (logs written before the ``failed_at``
+#: metadata key)
+_DIVERGED_AT = re.compile(r"run diverged at t = ([-+0-9.eE]+) s")
+
+
+def _failed_at(meta: dict[str, str], reason: str) -> float | None:
+    """The failure time of the ``run`` metadata (``failed_at``; older logs: the divergence message's)."""
+    text = meta.get("failed_at")
+    if text is None:
+        m = _DIVERGED_AT.search(reason)
+        text = m.group(1) if m else None
+    try:
+        return None if text is None else float(text)
+    except ValueError:
+        return None
+
+
 def _max_or_none(*xs: float | None) -> float | None:
     return None if any(x is None for x in xs) else max(xs)  # type: ignore[type-var]
 
@@ -76,6 +121,7 @@ def run_status(run: RunSeries) -> dict[str, Any]:
             t_end = float(meta.get("t_end", "nan"))
         except ValueError:
             t_end = t_last
+        failed_at = _failed_at(meta, reason) if status != "completed" else None
     else:
         status = "unfinished"
         reason = (
@@ -83,6 +129,7 @@ def run_status(run: RunSeries) -> dict[str, Any]:
             f"file was cut); its data end at t = {t_last:.3f} s"
         )
         t_end = t_last
+        failed_at = None
     diverged = status == "diverged" or any(e["kind"] == "diverged" for e in events) or nonfinite_at is not None
     if nonfinite_at is not None and status != "diverged":
         reason = f"{reason}; the plant state is not finite from t = {nonfinite_at:.3f} s".lstrip("; ")
@@ -94,6 +141,7 @@ def run_status(run: RunSeries) -> dict[str, Any]:
         "status": status,
         "reason": reason,
         "t_end_s": _num(t_end),
+        "failed_at_s": _num(failed_at),
         "last_sample_s": _num(t_last),
         "duration_s": duration,
         "diverged": bool(diverged),
@@ -108,7 +156,7 @@ def _sampling(run: RunSeries) -> tuple[dict[str, Any], list[str]]:
     dt = float(np.median(np.diff(run.t))) if len(run.t) > 1 else math.nan
     out = {
         "plant_samples": len(run.t),
-        "plant_rate_hz": _num(1.0 / dt) if dt > 0 else None,
+        "plant_rate_hz": round_significant(1.0 / dt) if dt > 0 else None,
         "outer_samples": len(run.outer) if run.outer is not None else 0,
         "inner_samples": len(run.inner) if run.inner is not None else 0,
     }
@@ -252,8 +300,8 @@ def format_table(r: dict[str, Any]) -> str:
         "scenario / method",
         f"{r['scenario']} / {r['method']} ({r.get('actuation') or '?'} actuation), {r['followers']} followers",
     )
-    dur = f" of {r['duration_s']:g} s" if r.get("duration_s") is not None else ""
-    add("run", f"{r['status']} at t = {_s(r['t_end_s'])}{dur}" + (f": {r['reason']}" if r["reason"] else ""))
+    head = end_summary(r["status"], r["t_end_s"], r.get("failed_at_s"), r.get("duration_s"))
+    add("run", head + (f": {r['reason']}" if r["reason"] else ""))
     add("diverged / stopped early", f"{'yes' if r['diverged'] else 'no'} / {'yes' if r['stopped_early'] else 'no'}")
     smp = r["sampling"]
     rate = f" ({smp['plant_rate_hz']:.0f} Hz)" if smp.get("plant_rate_hz") else ""

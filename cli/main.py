@@ -62,9 +62,11 @@ def run(scenario: str | None, output: str | None, overrides: tuple[str, ...], qu
         return
     if bar is not None:
         bar.close()
+    from quadfleet.analysis.report import end_summary  # the wording `quadfleet analyze` uses too
+
     click.echo(
-        f"{result.status}: {result.t_end:.3f} s simulated in {result.wall_time:.2f} s wall "
-        f"(real-time factor {result.real_time_factor:.1f}), {result.steps} steps; log: {result.log_path}"
+        f"{end_summary(result.status, result.t_end, result.failed_at)}; {result.steps} steps in "
+        f"{result.wall_time:.2f} s wall (real-time factor {result.real_time_factor:.1f}); log: {result.log_path}"
     )
     if result.exit_code != 0:
         click.echo(f"stopped: {result.reason}", err=True)
@@ -118,16 +120,17 @@ scenario.add_command(grid)
 def entry() -> None:
     """The console script: run the command, then leave without the FMU libraries' exit-time destructors.
 
-    pythonfmu 0.7.0's FMI 2.0 binary frees memory twice when the process exits after loading two or
-    more FMUs (exit code 134 in about one run in eight); every log is finished by then, so a process that
-    loaded an FMU ends with ``os._exit`` and the command's own exit code.
+    The pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0) binaries sometimes corrupt the heap when the process
+    exits after loading an FMU, even a single one (exit code 134, "corrupted double-linked list";
+    docs/deviations.md); every log is finished by then, so a process that loaded an FMU ends with
+    ``os._exit`` and the command's own exit code.
     """
     try:
         main()
         code = 0
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    if "fmpy.fmi2" in sys.modules or "quadfleet.cosim.fmu_component" in sys.modules:
+    if {"fmpy.fmi2", "fmpy.fmi3", "quadfleet.cosim.fmu_component"} & sys.modules.keys():
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

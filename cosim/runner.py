@@ -39,6 +39,10 @@ class RunResult:
     wall_time: float
     log_path: Path
     exit_code: int
+    #: the time the divergence or component error names: for a divergence inside a step (the plant's
+    #: health check) the end of the failing (sub-)step, after ``t_end``; for the safety monitor
+    #: ``t_end`` itself (the crash is in the last completed state); ``None`` if the run did not fail
+    failed_at: float | None = None
 
     @property
     def real_time_factor(self) -> float:
@@ -283,6 +287,7 @@ def run_scenario(
 
     log = RunLog(out, scenario_toml, software_versions())
     status, reason, code = "completed", "reached the end of the scenario", EXIT_OK
+    failed_at: float | None = None
     wall0 = time.perf_counter()
     # divergence is detected explicitly (plant health check, safety monitor): numpy's overflow and
     # invalid-value warnings on the way there would only clutter the terminal
@@ -327,6 +332,7 @@ def run_scenario(
         progress_every = max(1, n_steps // 200)
 
         def after_step(k: int, due: list[str]) -> None:
+            names, labels = [], []
             for name in due:
                 if name in hidden:
                     continue
@@ -334,9 +340,12 @@ def run_scenario(
                 label = ts if sample_at_start[name] else ts + hs
                 idx = int(round(label / h))
                 if idx % log_every == 0:
-                    log.log_signals(name, label)
+                    names.append(name)
+                    labels.append(label)
                 if idx % vehicle_every == 0 and name in ("outer", "inner"):
                     log.log_vehicles(comps[name], label)
+            if names:
+                log.log_all_signals(names, labels)
             t = k * h
             monitor.check(t, plant.outputs["position"])
             if k % scene_every == 0:
@@ -357,9 +366,9 @@ def run_scenario(
             code = EXIT_SIGNAL.get(stop.signum, EXIT_FAILED)
         del done
     except DivergenceError as exc:
-        status, reason, code = "diverged", str(exc), EXIT_FAILED
+        status, reason, code, failed_at = "diverged", str(exc), EXIT_FAILED, float(exc.time)
     except ComponentError as exc:
-        status, reason, code = "component_error", str(exc), EXIT_FAILED
+        status, reason, code, failed_at = "component_error", str(exc), EXIT_FAILED, float(exc.time)
     except BaseException as exc:
         status, reason, code = "error", f"{type(exc).__name__}: {exc}", EXIT_FAILED
         log.event(master.time, status, reason)
@@ -373,7 +382,12 @@ def run_scenario(
     t_end = master.time
     wall = time.perf_counter() - wall0
     kind = {"completed": "finished"}.get(status, status)
-    log.event(t_end, kind, reason)
-    log.finish(status, reason, t_end, {"steps": str(master.k)})
+    # the event at the time the failure names (a divergence inside a step: after t_end, the last
+    # completed time); the metadata keep both, so `analyze` words it as the run summary does
+    log.event(t_end if failed_at is None else max(t_end, failed_at), kind, reason)
+    extra = {"steps": str(master.k)}
+    if failed_at is not None:
+        extra["failed_at"] = repr(failed_at)
+    log.finish(status, reason, t_end, extra)
     master.terminate()
-    return RunResult(status, reason, t_end, master.k, wall, out, code)
+    return RunResult(status, reason, t_end, master.k, wall, out, code, failed_at)

@@ -1,14 +1,16 @@
 """Test-session hooks.
 
-pythonfmu 0.7.0's FMI 2.0 binary frees memory twice in its exit-time destructors: a process that loaded
-two or more FMI 2.0 FMUs sometimes aborts *after* everything has finished (exit code 134, "corrupted
-double-linked list"; seen with valgrind, about 1 process exit in 8). The results are complete by then,
+pythonfmu's (and pythonfmu3's) binaries free memory twice in their exit-time destructors: a process that
+loaded an FMU sometimes aborts *after* everything has finished (exit code 134, "corrupted double-linked
+list"; about 1 process exit in 8 with two FMI 2.0 FMUs, a few in 100 with one; docs/deviations.md). The
+results are complete by then,
 so a process that loaded an FMU ends with ``os._exit`` and its real status, skipping the faulty
 destructors. The CLI does the same (``quadfleet.cli.main``).
 
-``numpy_reference``: the numba kernels are the default step path of native components; tests that
-compare native results bit for bit with FMUs (which always run the numpy reference path) or with
-hand-built reference components use this fixture to build their native components on the numpy path.
+``numpy_reference``: the numba kernels are the default step path; tests that compare bit for bit with
+hand-built numpy reference components, or with FMUs unpacked outside quadfleet's extraction cache (which
+run the numpy path), use this fixture (``QUADFLEET_NUMBA=0`` for every component built meanwhile, FMUs
+included).
 """
 
 from __future__ import annotations

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 from mcap.writer import Writer
 
+from quadfleet.analysis.report import end_summary, round_significant
 from quadfleet.analysis.synthetic import Topic, demo_formation_log, fixed_time_time_to_go, write_log
 from quadfleet.cli.main import main
 
@@ -107,6 +109,67 @@ def test_truncated_log_still_reports_with_a_warning(tmp_path):
     assert table.exit_code == 0 and "unfinished" in table.stdout
 
 
+def _first_chunk_end(data: bytes) -> int:
+    """Byte offset where the first Chunk record (opcode 0x06) of an MCAP file ends (top-level records:
+    opcode u8, content length u64 little-endian, after the 8-byte magic)."""
+    pos = 8
+    while data[pos] != 0x06:
+        pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    return pos + 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+
+
+def test_log_cut_before_its_first_chunk_says_so(tmp_path):
+    # as `head -c N run.mcap` with N inside the first chunk: the channels are declared (they precede the
+    # chunks) but no message of any topic can be read; the error must not claim the topic is absent
+    path = tmp_path / "long.mcap"
+    demo_formation_log(path, duration=40.0, rate=1000.0)
+    data = path.read_bytes()
+    end = _first_chunk_end(data)
+    assert end < len(data) // 2  # several chunks: the cut is really before the first one is complete
+    cut = tmp_path / "tr.mcap"
+    cut.write_bytes(data[: end - 1000])
+    res = _run("analyze", cut)
+    assert res.exit_code == 2
+    err = res.stderr
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1
+    assert "the log was cut or damaged (incomplete: " in err and "truncated?" in err
+    assert "before any '/signals/plant' message could be read" in err
+    assert "signal topics in the log" not in err and "analysing what was read" not in err
+    # a complete log that declares the topic but has no messages of it says that instead
+    empty = tmp_path / "empty.mcap"
+    with open(empty, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.register_channel("/signals/plant", "json", 0)
+        ch = w.register_channel("/events", "json", 0)  # a message, so that the chunk is written
+        w.add_message(ch, log_time=0, data=b'{"t":0.0,"kind":"started","message":""}', publish_time=0)
+        w.finish()
+    res = _run("analyze", empty)
+    assert res.exit_code == 2 and "the topic '/signals/plant' is in the log but has no messages" in res.stderr
+
+
+def test_run_end_wording_names_both_times_only_when_they_differ():
+    # a divergence found inside the step from 0.24 s (the plant's check names the step's end, 0.26 s)
+    assert end_summary("diverged", 0.24, 0.26) == (
+        "diverged in the step from 0.240 s (failing at t = 0.260 s), 0.240 s completed"
+    )
+    assert end_summary("diverged", 0.24, 0.26, 2.0) == (
+        "diverged in the step from 0.240 s (failing at t = 0.260 s), 0.240 s of 2 s completed"
+    )
+    # a crash found in the last completed state, a component error at the start of its step: one time
+    assert end_summary("diverged", 0.26, 0.26) == "diverged at t = 0.260 s"
+    assert end_summary("component_error", 0.0, 0.0, 75.0) == "component_error at t = 0.000 s of 75 s"
+    assert end_summary("completed", 2.0, None, 2.0) == "completed at t = 2.000 s of 2 s"
+    assert end_summary("unfinished", None) == "unfinished (end time unknown)"
+
+
+def test_rates_are_rounded_to_nine_significant_digits():
+    assert round_significant(999.9999999999991) == 1000.0  # 1 / median diff of 1 ms log times
+    assert round_significant(1.0 / 0.003) == 333.333333
+    assert round_significant(49.99999999999996) == 50.0
+    assert round_significant(math.inf) is None and round_significant(None) is None
+
+
 def test_not_mcap_is_exit_code_2(tmp_path):
     bad = tmp_path / "run.mcap"
     bad.write_text("hello")
@@ -154,6 +217,7 @@ def test_diverged_run(tmp_path):
     assert res.exit_code == 0
     r = json.loads(res.stdout)
     assert r["diverged"] and r["stopped_early"] and r["status"] == "diverged"
+    assert r["failed_at_s"] == 2.5  # no failed_at metadata (an older log): the time of the message
     assert r["convergence_time_s"] is None and "not finite" in r["convergence_reason"]
     assert r["attitude_convergence_time_s"] is None and r["peak_thrust_N"] is None
     assert r["min_separation"]["value_m"] == pytest.approx(5.0) and r["min_obstacle_distance"] is None
@@ -172,4 +236,6 @@ def test_real_short_run(tmp_path):
     r = json.loads(res.stdout)
     assert REQUIRED_KEYS <= set(r) and r["followers"] == 6 and r["status"] == "completed"
     assert r["sampling"]["plant_samples"] == 1001 and r["min_separation"]["value_m"] > 0
+    assert r["sampling"]["plant_rate_hz"] == 1000.0  # not 999.9999999999991 (1 / median of the 1 ms steps)
+    assert r["failed_at_s"] is None
     assert not r["window_complete"]

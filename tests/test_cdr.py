@@ -167,3 +167,45 @@ def test_writer_compressions_read_back_with_crcs(compression):
     assert {c.compression for c in reader.get_summary().chunk_indexes} == {compression}
     with pytest.raises(ValueError, match="compression 'gzip'"):
         FastMcapWriter(io.BytesIO(), compression="gzip")
+
+
+def _logged(tmp_path, name, overrides, frame: bool):
+    from quadfleet.cosim import mcap_log
+    from quadfleet.cosim.runner import run_scenario
+    from quadfleet.scenarios.loader import load_scenario
+
+    path = tmp_path / f"{name}.mcap"
+    original = mcap_log.RunLog.log_all_signals
+    if not frame:  # the reference: every topic through its own table
+        mcap_log.RunLog.log_all_signals = lambda self, names, labels: [
+            self.log_signals(n, t) for n, t in zip(names, labels)
+        ]
+    try:
+        res = run_scenario(load_scenario("paper-sim1", overrides), path, handle_signals=False)
+    finally:
+        mcap_log.RunLog.log_all_signals = original
+    assert res.status == "completed", res.reason
+    return path
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["duration=0.6"],
+        ["duration=0.6", "timing.rates.plant=2", "timing.rates.leader=2"],
+        ["duration=0.6", "log.every=3"],
+    ],
+)
+def test_signals_logged_together_equal_topic_by_topic(tmp_path, overrides):
+    """The run log's frame (every topic's values in one copy per step) writes the messages of the per-topic path."""
+    from quadfleet.cosim.log_compare import topics
+
+    a = _logged(tmp_path, "frame", overrides, frame=True)
+    b = _logged(tmp_path, "topics", overrides, frame=False)
+    assert topics(a) == topics(b)
+    for topic in ("/signals/plant", "/signals/leader", "/signals/outer", "/signals/inner"):
+        ra, rb = (
+            [(m.log_time, m.sequence, m.data) for _s, _c, m in make_reader(open(p, "rb")).iter_messages(topics=[topic])]
+            for p in (a, b)
+        )
+        assert ra == rb and len(ra) > 100, topic  # times, sequences and payload bytes

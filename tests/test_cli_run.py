@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -123,18 +124,51 @@ def test_quaternion_drift_stops_with_finished_log(tmp_path):
     assert events[-1]["kind"] == "diverged"
 
 
+def test_divergence_inside_a_step_is_worded_the_same_by_run_and_analyze(tmp_path):
+    # 20 ms steps make the paper's gains diverge within a fraction of a second: the plant's quaternion
+    # check fails inside a step, naming that step's end, while the last completed time is one step earlier
+    out = tmp_path / "div.mcap"
+    code, stdout, stderr = run_cli(
+        "run", "--quiet", "--set", "duration=2", "--set", "timing.step=0.02", "-o", str(out)
+    )  # fmt: skip
+    assert code == 1
+    pattern = r"diverged in the step from (\d+\.\d{3}) s \(failing at t = (\d+\.\d{3}) s\), \1 s completed; (\d+) steps"
+    m = re.match(pattern, stdout)
+    assert m, stdout
+    done, failing, steps = float(m.group(1)), float(m.group(2)), int(m.group(3))
+    assert failing == pytest.approx(done + 0.02, abs=1e-9) and steps * 0.02 == pytest.approx(done)
+    assert f"stopped: run diverged at t = {failing:.6f} s: plant: " in stderr
+    meta, _, events = read_log(out)
+    assert float(meta["run"]["t_end"]) == pytest.approx(done)
+    assert float(meta["run"]["failed_at"]) == pytest.approx(failing)
+    assert events[-1]["kind"] == "diverged" and events[-1]["t"] == pytest.approx(failing)
+    # `analyze` words it the same way (with the scenario's duration)
+    code, table, _ = run_cli("analyze", str(out))
+    assert code == 0
+    head = f"diverged in the step from {done:.3f} s (failing at t = {failing:.3f} s), {done:.3f} s of 2 s completed: "
+    assert re.search(rf"^run +{re.escape(head)}run diverged at t = {failing:.6f} s: plant: ", table, re.M), table
+    code, text, _ = run_cli("analyze", "--json", str(out))
+    r = json.loads(text)
+    assert r["t_end_s"] == pytest.approx(done) and r["failed_at_s"] == pytest.approx(failing)
+
+
 def test_crash_into_obstacle_stops(tmp_path):
     out = tmp_path / "crash.mcap"
     pos = (
         "[[0.004079005, 50.0, 10.0], [0.45, 5.2, 2.8], [1.0, 8.5, 8.5], "
         "[0.25, 4.5, 6.5], [0.85, 13.5, 10.5], [0.75, 1.5, -1.5]]"
     )
-    code, _, stderr = run_cli(
+    code, stdout, stderr = run_cli(
         "run", "--quiet", "--set", "duration=0.2", "--set", f"fleet.initial_position={pos}", "-o", str(out)
     )
     assert code == 1 and "crashed into obstacle 1" in stderr
     meta, _, _ = read_log(out)
     assert meta["run"]["status"] == "diverged"
+    # found in the last completed state: the summary names one time, the one of the reason
+    t_end = float(meta["run"]["t_end"])
+    assert float(meta["run"]["failed_at"]) == t_end
+    assert stdout.startswith(f"diverged at t = {t_end:.3f} s; ")
+    assert f"stopped: run diverged at t = {t_end:.6f} s: follower " in stderr
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

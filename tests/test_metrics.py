@@ -194,3 +194,21 @@ def test_population_statistics_divides_by_n():
     assert s.mean == pytest.approx(4.8) and s.variance == pytest.approx(0.02 / 3)
     empty = population_statistics([None])
     assert empty.failures == 1 and math.isnan(empty.mean)
+
+
+@pytest.mark.parametrize("value, n", [(3.3, 3), (4.7, 20), (0.1, 7), (16.01, 100), (1.1, 20)])
+def test_population_statistics_of_equal_values_is_exact(value, n):
+    # the rounded mean of these is off by an ulp (3.3 x 3 -> 3.2999999999999994), and the plain two-pass
+    # variance around it is 1.97e-31 instead of 0: equal values must give the value and exactly 0
+    s = population_statistics([value] * n + [None])
+    assert (s.n, s.failures, s.mean, s.variance, s.min, s.max) == (n, 1, value, 0.0, value, value)
+
+
+def test_population_statistics_corrected_two_pass_on_known_numbers():
+    # a large offset with a small spread: 1e9 + (1, 2, 3, 4) has variance exactly 1.25 (= that of 1..4)
+    s = population_statistics([1e9 + 1.0, 1e9 + 2.0, 1e9 + 3.0, 1e9 + 4.0])
+    assert s.mean == 1e9 + 2.5 and s.variance == 1.25
+    # two values a, b: variance (b - a)^2 / 4; 0.1 and 0.3 -> 0.01 (to rounding of the inputs)
+    s = population_statistics([0.1, 0.3])
+    assert s.variance == pytest.approx(0.01, rel=1e-14) and s.mean == pytest.approx(0.2, rel=1e-15)
+    assert s.min <= s.mean <= s.max

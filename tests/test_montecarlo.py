@@ -52,6 +52,17 @@ def test_population_statistics_on_known_numbers():
     assert s.mean == pytest.approx(4.7, abs=1e-12)
     assert s.variance == pytest.approx(0.02 / 3, abs=1e-12)  # divide by n = 3, not n - 1
     assert (s.min, s.max) == (4.6, 4.8)
+    # identical values: the rounded mean of three 3.3 is 3.2999999999999994 and the plain two-pass
+    # variance around it 1.972e-31; the statistics must be exactly 3.3 and 0
+    same = population_statistics([3.3, 3.3, 3.3])
+    assert same.mean == 3.3 and same.variance == 0.0
+
+
+def test_table1_of_identical_convergence_times_has_zero_variance():
+    # every run settles at 3.3 s (a study without randomness): Table 1 says variance 0, not 1.972e-31
+    recs = [_rec(k, tc=3.3) for k in (1, 2, 3)]
+    (row,) = mc.table_rows({"aftntsc": mc.method_summary(recs, (0.1,))})
+    assert (row["n"], row["mean_s"], row["variance_s2"], row["min_s"], row["max_s"]) == (3, 3.3, 0.0, 3.3, 3.3)
 
 
 def _rec(run, status="completed", tc=None, **kw):

@@ -72,6 +72,18 @@ def test_plot_rejects_a_file_that_is_not_a_log(tmp_path):
     assert res.exit_code == 2 and "not an MCAP file" in res.stderr
 
 
+def test_plot_of_a_bad_log_creates_no_output_folder(logs, tmp_path):
+    # `quadfleet plot junk.txt -o figs` must not leave an empty figs/ behind; nor may a bad second log
+    junk = tmp_path / "junk.txt"
+    junk.write_text("not a log\n")
+    demo, _ = logs
+    for args in ([str(junk)], [str(demo), str(junk)]):
+        figs = tmp_path / "figs" / "nested"
+        res = CliRunner().invoke(main, ["plot", *args, "-o", str(figs)])
+        assert res.exit_code == 2 and "not an MCAP file" in res.stderr, res.output
+        assert not (tmp_path / "figs").exists()
+
+
 def test_envelope_keeps_extremes_and_short_series():
     t = np.arange(100_000) * 1e-3
     y = np.sin(t)
