@@ -413,6 +413,8 @@ class ComponentHost:
         for s in self.layout.of_role("parameter"):
             self.parameter_mask[s.fmi_type][s.offset : s.offset + s.size] = True
         self.component: Any = None
+        self._in_copies = list(self._inputs)  # (name, buffer view) still copied (not shared) per step
+        self._out_copies = list(self._outputs)
         self.phase = "instantiated"
         self.t0 = 0.0
         self.time = 0.0
@@ -497,9 +499,35 @@ class ComponentHost:
                     "initialization",
                     self.t0,
                 )
+        # the component reads its inputs straight from the FMU's input buffer (no copy per step); its
+        # outputs are shared the same way once initialisation is over (:meth:`_share_outputs`)
+        self._in_copies = self._share(comp.inputs, self._inputs, outputs=False)
+        self._out_copies = list(self._outputs)
         comp.enter_initialization_mode(self.t0)
         self.component = comp
         self._dirty = False
+
+    @staticmethod
+    def _share(arrays: dict, slots: list, outputs: bool) -> list:
+        """Make ``arrays[name]`` the buffer view of each slot where dtype and shape agree; return the rest.
+
+        For outputs the component's current values go to the buffer first. Components write outputs in
+        place and read inputs where they are (the interface's contract), so sharing changes no value;
+        the slots returned (other dtypes) keep being copied.
+        """
+        rest = []
+        for name, view in slots:
+            have = arrays[name]
+            if have.dtype == view.dtype and have.shape == view.shape and view.flags.c_contiguous:
+                if outputs:
+                    view[...] = have
+                arrays[name] = view
+            else:
+                rest.append((name, view))
+        return rest
+
+    def _share_outputs(self) -> None:
+        self._out_copies = self._share(self.component.outputs, self._outputs, outputs=True)
 
     def setup_experiment(self, start_time: float) -> None:
         forget_resources_path(self.resources)
@@ -521,6 +549,7 @@ class ComponentHost:
         except Exception as exc:  # noqa: BLE001
             raise self.failure(exc, "initialization", self.t0) from None
         self._copy_outputs()
+        self._share_outputs()
         self.phase = "stepping"
 
     def do_step(self, t: float, h: float) -> None:
@@ -536,12 +565,12 @@ class ComponentHost:
 
     def _copy_inputs(self) -> None:
         inputs = self.component.inputs
-        for name, view in self._inputs:
+        for name, view in self._in_copies:
             inputs[name][...] = view
 
     def _copy_outputs(self) -> None:
         outputs = self.component.outputs
-        for name, view in self._outputs:
+        for name, view in self._out_copies:
             view[...] = outputs[name]
 
     def terminate(self) -> None:

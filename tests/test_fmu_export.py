@@ -254,7 +254,7 @@ def test_export_for_another_fleet_size(fmu):
 # --- the FMU needs nothing from the repository ---------------------------------------------------------
 ISOLATED = textwrap.dedent(
     """
-    import importlib.util, json, sys
+    import importlib.util, json, os, sys
     # make the repository's package unimportable: drop the editable-install finder and path hook
     sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in repr(f).lower()]
     sys.path_hooks[:] = [h for h in sys.path_hooks if "editable" not in repr(h).lower()]
@@ -292,7 +292,8 @@ ISOLATED = textwrap.dedent(
     fmu.freeInstance()
     import shutil
     shutil.rmtree(unzip, ignore_errors=True)
-    print(json.dumps(out))
+    print(json.dumps(out), flush=True)
+    os._exit(0)  # skip pythonfmu's exit-time double free (docs/deviations.md), as quadfleet's CLI does
     """
 )
 
@@ -378,3 +379,36 @@ def test_prune_cache_keeps_the_newest(tmp_path):
     removed = prune_cache(tmp_path, stem, keep=4)
     assert sorted(removed) == files[:2]
     assert all(p.exists() for p in files[2:]) and other.exists()
+
+
+def test_the_wrapped_component_works_on_the_fmu_buffers(fmu):
+    """Inputs are the FMU's input buffer from instantiation, outputs its output buffer after initialisation
+    (no copy per step); after a reset (re-instantiation) the same holds; values equal the copying path."""
+    from quadfleet.cosim.fmu_component import extract_once
+
+    root = extract_once(fmu("inner_aftntsc", 3))
+    host = adapter.ComponentHost(str(root / "resources"), "shared")
+    host.setup_experiment(0.0)
+    host.enter_initialization_mode()
+    comp = host.component
+    q = host.view(host.layout.by_name["quaternion"])
+    assert np.shares_memory(comp.inputs["quaternion"], q)
+    assert not np.shares_memory(comp.outputs["torque"], host.buffers["Real"])  # until initialisation ends
+    host.exit_initialization_mode()
+    torque = host.view(host.layout.by_name["torque"])
+    assert np.shares_memory(comp.outputs["torque"], torque) and host._in_copies == host._out_copies == []
+    reference = _native("inner_aftntsc")
+    reference.enter_initialization_mode(0.0)
+    rng = np.random.default_rng(3)
+    quats = rng.normal(size=(5, 6, 4))
+    reference.exit_initialization_mode()
+    for k, qk in enumerate(quats / np.linalg.norm(quats, axis=2, keepdims=True)):
+        q[...] = qk  # what fmi3SetFloat64 does
+        reference.set_input("quaternion", qk)
+        host.do_step(k * 0.001, 0.001)
+        reference.do_step(k * 0.001, 0.001)
+        for name in ("torque", "x", "s_gain", "branch"):
+            assert np.array_equal(host.view(host.layout.by_name[name]), reference.outputs[name]), (k, name)
+    host.enter_initialization_mode()  # a reset: a new component, shared again
+    assert host.component is not comp and np.shares_memory(host.component.inputs["quaternion"], q)
+    host.terminate()
