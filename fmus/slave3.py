@@ -39,6 +39,7 @@ from pythonfmu3 import (
 )
 
 _ADAPTERS: dict[str, object] = {}
+_STEP_OK = Fmi3StepResult()  # an immutable named tuple: one for every successful step
 
 
 def _load_adapter(resources: str):
@@ -188,7 +189,7 @@ class QuadfleetSlave3(Fmi3Slave):
         except self._adapter.ComponentFailure as exc:
             self.log(str(exc), Fmi3Status.error, "quadfleet")
             return Fmi3StepResult(status=Fmi3Status.error)
-        return Fmi3StepResult()
+        return _STEP_OK
 
     def terminate(self):
         self.host.terminate()
