@@ -66,7 +66,11 @@ def export_fmus(out_dir: str, fmi: str, agents: int, actuation: str, components:
         names = [c for c in COMPONENTS if c not in missing]
     versions = (2, 3) if fmi == "both" else (int(fmi),)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        click.echo(f"error: --output = '{out}': cannot create the folder ({exc.strerror})", err=True)
+        sys.exit(2)
     failures = 0
     for name in names:
         for version in versions:

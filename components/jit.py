@@ -29,6 +29,8 @@ from __future__ import annotations
 import os
 from types import ModuleType
 
+from quadfleet.errors import ScenarioError
+
 _ON = ("1", "on", "true", "yes")
 _AUTO = ("auto", "")
 _OFF = ("0", "off", "false", "no")
@@ -40,8 +42,6 @@ _source: dict[str, object] = {}
 def _flag() -> str:
     flag = os.environ.get("QUADFLEET_NUMBA", "").strip().lower()
     if flag not in _ON + _AUTO + _OFF:
-        from quadfleet.errors import ScenarioError
-
         raise ScenarioError("QUADFLEET_NUMBA", flag, "expected auto (or unset), 1 or 0")
     return flag
 
@@ -69,19 +69,37 @@ def _import_kernels() -> ModuleType:
     return module
 
 
+class KernelsUnavailable(ScenarioError, ImportError):
+    """``QUADFLEET_NUMBA=1`` but the kernels cannot be loaded (numba missing, or no place for its cache).
+
+    A ScenarioError (one ``error:`` line and exit 2 at the CLI) and an ImportError (what it is)."""
+
+
 def kernels() -> ModuleType | None:
-    """The compiled-kernel module, or None for the numpy path (see the module docstring)."""
+    """The compiled-kernel module, or None for the numpy path (see the module docstring).
+
+    With ``auto`` a failure to load the kernels (numba not installed; numba unable to place its cache,
+    e.g. read-only site-packages and home folder) selects the numpy path, saying so once on stderr
+    unless numba is simply absent; with ``1`` it is :class:`KernelsUnavailable` with the reason.
+    """
     flag = _flag()
     if flag in _OFF or _source.get("pinned"):
         return None
     if "module" not in _loaded:
         try:
             _loaded["module"] = _import_kernels()
-        except ImportError:
+            _loaded["reason"] = None
+        except Exception as exc:  # noqa: BLE001 - ImportError, numba's RuntimeError "cannot cache function ..."
             _loaded["module"] = None
+            _loaded["reason"] = f"{type(exc).__name__}: {exc}"
+            if flag in _AUTO and not isinstance(exc, ImportError):
+                import sys
+
+                sys.stderr.write(f"quadfleet: the numba kernels cannot be used ({_loaded['reason']}); numpy path\n")
     module = _loaded["module"]
     if module is None and flag in _ON:
-        raise ImportError("QUADFLEET_NUMBA=1 but the numba kernels cannot be imported (is numba installed?)")
+        reason = _loaded.get("reason") or "not importable"
+        raise KernelsUnavailable("QUADFLEET_NUMBA", flag, f"the numba kernels cannot be loaded ({reason})")
     return module
 
 

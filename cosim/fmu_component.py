@@ -649,30 +649,55 @@ def extraction_cache() -> Path:
 def extract_once(fmu_path: Path, cache: Path | None = None) -> Path:
     """The folder holding the unpacked ``fmu_path``: ``<cache>/<stem>-<sha256 of the file>``, made if absent.
 
-    Made atomically (unpacked into a private temporary folder, marked with :data:`PERSISTENT_MARK`,
-    renamed into place), so concurrent processes never see a half-extracted folder. Every use touches the
-    folder; beyond :data:`KEEP_EXTRACTIONS` per FMU name the least recently used ones are deleted.
+    Made atomically (unpacked into a private temporary folder, its file list and sizes written into
+    :data:`PERSISTENT_MARK`, renamed into place), so concurrent processes never see a half-extracted
+    folder; a folder whose files no longer match its list (damaged, partly deleted) is unpacked anew.
+    Every use touches the folder; beyond :data:`KEEP_EXTRACTIONS` per FMU name the least recently used
+    ones are deleted. A filled cache may be read-only (touching and pruning are then skipped); an empty
+    one that cannot be written is a ScenarioError naming ``QUADFLEET_FMU_DIR``.
     """
     import fmpy
 
     cache = Path(cache) if cache is not None else extraction_cache()
     digest = hashlib.sha256(Path(fmu_path).read_bytes()).hexdigest()[:16]
     target = cache / f"{Path(fmu_path).stem}-{digest}"
-    if not (target / PERSISTENT_MARK).is_file():
-        cache.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".extract-", dir=cache))
+    if not _extraction_intact(target):
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=".extract-", dir=cache))
+        except OSError as exc:
+            raise ScenarioError(
+                "QUADFLEET_FMU_DIR", str(cache), f"cannot unpack the FMU there ({exc.strerror})"
+            ) from None
         try:
             fmpy.extract(str(fmu_path), unzipdir=str(tmp))
-            (tmp / PERSISTENT_MARK).write_text(f"extracted by quadfleet from {Path(fmu_path).name}\n")
-            os.rename(tmp, target)
+            files = {str(f.relative_to(tmp)): f.stat().st_size for f in sorted(tmp.rglob("*")) if f.is_file()}
+            (tmp / PERSISTENT_MARK).write_text(json.dumps({"fmu": Path(fmu_path).name, "files": files}, indent=0))
+            os.chmod(tmp, 0o755)  # mkdtemp makes it private; a shared cache is read by other users
+            if not _extraction_intact(target):  # (another process may have unpacked it meanwhile)
+                if target.exists():  # damaged: replaced
+                    shutil.rmtree(target, ignore_errors=True)
+                os.rename(tmp, target)
         except OSError:
-            if not (target / PERSISTENT_MARK).is_file():  # not a concurrent extraction that won the rename
+            if not _extraction_intact(target):  # not a concurrent extraction that won the rename
                 raise
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-    os.utime(target)
-    _prune_extractions(cache, _BUILD_HASH.sub("", Path(fmu_path).stem))
+    try:
+        os.utime(target)
+        _prune_extractions(cache, _BUILD_HASH.sub("", Path(fmu_path).stem))
+    except OSError:  # a read-only cache: usable as it is
+        pass
     return target
+
+
+def _extraction_intact(folder: Path) -> bool:
+    """Does ``folder`` hold every file its :data:`PERSISTENT_MARK` lists, with the listed sizes?"""
+    try:
+        listed = json.loads((folder / PERSISTENT_MARK).read_text())["files"]
+        return all((folder / name).stat().st_size == size for name, size in listed.items())
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
 
 
 def _prune_extractions(cache: Path, name: str) -> None:

@@ -250,8 +250,13 @@ def build_fmu(
     target = out / fmu_file_name(config, digest)
     if target.is_file():
         return target
-    out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".build-", dir=out) as tmp:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        staging = tempfile.TemporaryDirectory(prefix=".build-", dir=out)
+    except OSError as exc:
+        field = "QUADFLEET_FMU_DIR" if out_dir is None else "out_dir"
+        raise ScenarioError(field, str(out), f"cannot build the FMU there ({exc.strerror})") from None
+    with staging as tmp:
         built = _run_builder(config, digest, Path(tmp))
         os.replace(built, target)
     if out_dir is None:

@@ -412,3 +412,40 @@ def test_the_wrapped_component_works_on_the_fmu_buffers(fmu):
     host.enter_initialization_mode()  # a reset: a new component, shared again
     assert host.component is not comp and np.shares_memory(host.component.inputs["quaternion"], q)
     host.terminate()
+
+
+def test_extraction_cache_repairs_damage_and_tolerates_read_only(fmu, tmp_path, monkeypatch):
+    from quadfleet.cosim import fmu_component
+
+    path = fmu("leader", 3)
+    cache = tmp_path / "cache"
+    first = fmu_component.extract_once(path, cache)
+    assert (first / adapter.PERSISTENT_MARK).is_file() and (first.stat().st_mode & 0o777) == 0o755
+    config = first / "resources" / adapter.CONFIG_FILE
+    config.unlink()  # damaged: a listed file is missing
+    again = fmu_component.extract_once(path, cache)
+    assert again == first and config.is_file()
+    config.write_text(config.read_text() + " ")  # damaged: a listed file changed size
+    fmu_component.extract_once(path, cache)
+    assert fmu_component._extraction_intact(first)
+
+    def read_only(*args, **kwargs):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(fmu_component.os, "utime", read_only)  # a filled, read-only cache still serves
+    assert fmu_component.extract_once(path, cache) == first
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.raises(ScenarioError, match="QUADFLEET_FMU_DIR.*cannot unpack"):
+        fmu_component.extract_once(path, blocker / "cache")
+
+
+def test_unwritable_fmu_folders_are_one_line_errors(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.raises(ScenarioError, match="out_dir.*cannot build the FMU there"):
+        build_fmu("leader", fmi_version=3, out_dir=blocker / "fmus")
+    from quadfleet.cli.main import main
+
+    res = CliRunner().invoke(main, ["export-fmus", "--fmi", "3", "-o", str(blocker / "out")])
+    assert res.exit_code == 2 and res.output.count("\n") == 1 and "error: --output" in res.output

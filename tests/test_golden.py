@@ -415,9 +415,7 @@ def _cdr_payload(t: float, values: list) -> bytes:
 
 def _reference_vehicle_messages(comp, names: list[str], t: float) -> list[bytes]:
     """``/vehicles/<j>`` payloads built plainly: t, then each internal's row (per-agent scalars as numbers)."""
-    return [
-        _cdr_payload(t, [comp.outputs[name][j] for name in names]) for j in range(comp.outputs[names[0]].shape[0])
-    ]
+    return [_cdr_payload(t, [comp.outputs[name][j] for name in names]) for j in range(comp.outputs[names[0]].shape[0])]
 
 
 def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quaternions, leader) -> list[bytes]:
@@ -519,3 +517,22 @@ def test_log_messages_equal_plainly_built_messages(tmp_path) -> None:
 
 if __name__ == "__main__":
     regenerate()
+
+
+def test_kernels_that_cannot_load_fall_back_or_fail_in_one_line(monkeypatch, capsys) -> None:
+    """numba unable to place its cache (read-only site-packages and home): ``auto`` numpy, ``1`` a clear error."""
+
+    def cannot_cache():
+        raise RuntimeError("cannot cache function '_sign': no locator available for file 'jit_kernels.py'")
+
+    monkeypatch.setattr(jit, "_import_kernels", cannot_cache)
+    monkeypatch.setenv("QUADFLEET_NUMBA", "auto")
+    jit.reset()
+    assert jit.kernels() is None and jit.describe() == "numpy"
+    assert capsys.readouterr().err.count("numba kernels cannot be used") == 1  # said once
+    monkeypatch.setenv("QUADFLEET_NUMBA", "1")
+    jit.reset()
+    with pytest.raises(jit.KernelsUnavailable, match="QUADFLEET_NUMBA.*no locator") as info:
+        jit.kernels()
+    assert isinstance(info.value, ScenarioError) and isinstance(info.value, ImportError)
+    jit.reset()
