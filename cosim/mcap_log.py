@@ -134,79 +134,6 @@ class _StagedTopic:
         self.count = 0
 
 
-class _Frame:
-    """The signal topics of every component, logged together: one copy of all their values per step.
-
-    When every logged component writes a ``/signals`` message at every step (one rate, ``log.every = 1``:
-    the usual case), a step's values of all topics are one row of ``table``, filled by one
-    ``np.concatenate`` over every float source and one over every int64 source; the topics' own
-    ``t`` fields are sources too. :meth:`flush` gathers each topic's words back into payload order (one
-    fancy index on the int64 view, bit-exact) and writes them as that topic's block, with the topic's own
-    sequence counter. Bytes of every message equal :meth:`_StagedTopic.stage_message`'s (tested).
-    """
-
-    def __init__(self, topics: list[_StagedTopic], rows: int = STAGE_ROWS):
-        self.topics = topics
-        floats: list[np.ndarray] = []
-        ints: list[np.ndarray] = []
-        float_cols: list[list[tuple[int, int]]] = []  # per topic: (payload word, float position)
-        int_cols: list[list[tuple[int, int]]] = []
-        nf = ni = 0
-        for topic in topics:
-            fc, ic = [], []
-            for is_int, a, b, srcs in topic.spans:
-                for w in range(a, b):
-                    if is_int:
-                        ic.append((w, ni + w - a))
-                    else:
-                        fc.append((w, nf + w - a))
-                if is_int:
-                    ints.extend(srcs)
-                    ni += b - a
-                else:
-                    floats.extend(srcs)
-                    nf += b - a
-            float_cols.append(fc)
-            int_cols.append(ic)
-        self.floats, self.ints, self.n_float = floats, ints, nf
-        self.table = np.zeros((rows, nf + ni))
-        self.table_int = self.table.view(np.int64)
-        self.times = np.zeros((rows, len(topics)), dtype=np.int64)
-        self.columns = []
-        for topic, fc, ic in zip(topics, float_cols, int_cols):
-            cols = np.zeros(topic.layout.size // 8, dtype=np.intp)
-            for w, c in fc:
-                cols[w] = c
-            for w, c in ic:
-                cols[w] = nf + c
-            self.columns.append(cols)
-        self.count = 0
-
-    def stage(self, labels: list[float], stamps: list[int]) -> bool:
-        """Copy every topic's values; ``labels`` / ``stamps`` the topics' times (s / ns). True when full."""
-        k = self.count
-        for topic, t in zip(self.topics, labels):
-            topic.time[0] = t
-        np.concatenate(self.floats, out=self.table[k, : self.n_float], casting="unsafe")
-        if self.ints:
-            np.concatenate(self.ints, out=self.table_int[k, self.n_float :], casting="unsafe")
-        self.times[k] = stamps
-        self.count = k + 1
-        return self.count == len(self.times)
-
-    def flush(self, writer: FastMcapWriter) -> None:
-        m = self.count
-        if not m:
-            return
-        for i, (topic, cols) in enumerate(zip(self.topics, self.columns)):
-            topic.flush(writer)  # anything the topic staged on its own comes first
-            writer.add_message_block(
-                topic.channel, self.times[:m, i], _payloads(self.table_int[:m, cols]), topic.sequence
-            )
-            topic.sequence += m
-        self.count = 0
-
-
 EVENT_SCHEMA = {
     "title": "quadfleet.Event",
     "description": "Run status changes",
@@ -394,8 +321,6 @@ class RunLog:
         self._signal_msgs: dict[str, _StagedTopic] = {}
         self._vehicle_msgs: dict[str, list[_StagedTopic]] = {}
         self._staged: list[_StagedTopic] = []
-        self._frame: _Frame | None = None  # the signal topics logged together (log_all_signals)
-        self._frame_names: list[str] | None = None
         self._seq = 0
         self._event_ch = self._channel("/events", EVENT_SCHEMA)
         self._scene_ch: int | None = None
@@ -456,30 +381,8 @@ class RunLog:
         return topic
 
     def _flush_staged(self) -> None:
-        if self._frame is not None:
-            self._frame.flush(self.writer)
         for topic in self._staged:
             topic.flush(self.writer)
-
-    def log_all_signals(self, names: list[str], labels: list[float]) -> None:
-        """:meth:`log_signals` for every name at once (times ``labels``): one copy of all their values.
-
-        The first call fixes the set of names (a :class:`_Frame` over their topics); later calls must pass
-        the same names in the same order, else the topics are logged one by one.
-        """
-        frame = self._frame
-        if frame is None or self._frame_names != names:
-            if frame is None and self._frame_names is None:
-                self._frame_names = list(names)
-                self._frame = frame = _Frame([self._signal_msgs[n] for n in names])
-            else:  # another set of topics this step (multi-rate): one by one, after the frame's older rows
-                if frame is not None and frame.count:
-                    frame.flush(self.writer)
-                for name, t in zip(names, labels):
-                    self.log_signals(name, t)
-                return
-        if frame.stage(labels, [_ns(t) for t in labels]):
-            self._flush_staged()
 
     # --- per-step logging ---------------------------------------------------------------------------
     def log_signals(self, name: str, t: float) -> None:

@@ -332,7 +332,6 @@ def run_scenario(
         progress_every = max(1, n_steps // 200)
 
         def after_step(k: int, due: list[str]) -> None:
-            names, labels = [], []
             for name in due:
                 if name in hidden:
                     continue
@@ -340,12 +339,9 @@ def run_scenario(
                 label = ts if sample_at_start[name] else ts + hs
                 idx = int(round(label / h))
                 if idx % log_every == 0:
-                    names.append(name)
-                    labels.append(label)
+                    log.log_signals(name, label)
                 if idx % vehicle_every == 0 and name in ("outer", "inner"):
                     log.log_vehicles(comps[name], label)
-            if names:
-                log.log_all_signals(names, labels)
             t = k * h
             monitor.check(t, plant.outputs["position"])
             if k % scene_every == 0:
