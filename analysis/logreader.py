@@ -349,9 +349,9 @@ class _CdrExtractor:
             good = int(bad[0])
             reason = f"a '{self.topic}' message is not little-endian CDR"
         if good:
-            rec = cdr.decode_many(self.layout, data, s[:good])
+            values = cdr.decode_fields(self.layout, data, s[:good], self.wanted)
             for name in self.wanted:
-                self.blocks[name].append(rec[name])
+                self.blocks[name].append(values[name])
             self.times.append(np.asarray(log_times[:good], dtype=np.int64))
         if reason is not None:
             raise DamagedRecord(reason)

@@ -181,34 +181,78 @@ def check_payload(lay: CdrLayout, payload: bytes | memoryview) -> None:
         raise ValueError(f"encapsulation {bytes(payload[:2]).hex()} is not little-endian CDR (0001)")
 
 
-def decode_many(lay: CdrLayout, data: bytes, starts: np.ndarray) -> np.ndarray:
-    """The payloads ``data[s : s + 4 + size]`` for every ``s`` in ``starts`` as one structured array (M,).
+def _runs(lay: CdrLayout, raw: np.ndarray, starts: np.ndarray):
+    """Split ``starts`` into runs of one stride; yield ``(lo, hi, stride, rows)`` with ``rows`` (hi-lo, n) uint8.
 
-    Messages at a constant stride (one topic's block of records, as the run log writes them) are read
-    through one strided view of ``data`` (no gather); other runs are gathered with one fancy index.
-    Headers are checked for all rows (ValueError naming the first bad message).
+    ``rows`` is a strided view of ``raw`` where the payloads do not overlap (a topic's block of records,
+    as the run log writes them; ``stride`` its byte stride), a gathered copy otherwise (``stride`` None).
+    Checks bounds and every header.
     """
-    starts = np.asarray(starts, dtype=np.int64)
-    if len(starts) == 0:
-        return np.zeros(0, dtype=lay.numpy_dtype())
     n = HEADER + lay.size
-    raw = np.frombuffer(data, dtype=np.uint8)
-    if len(starts) > 1 and (starts.min() < 0 or starts.max() + n > len(raw)):
+    if starts.min() < 0 or starts.max() + n > len(raw):
         raise ValueError("a message extends beyond the data")
     step = np.diff(starts)
     cuts = np.flatnonzero(np.diff(step) != 0) + 1 if len(step) > 1 else np.zeros(0, dtype=np.int64)
-    parts = []
     for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(starts)]):
         stride = int(starts[lo + 1] - starts[lo]) if hi - lo > 1 else n
-        if hi - lo > 1 and stride < n:  # overlapping payloads: not records of this layout
-            rows = raw[starts[lo:hi, None] + np.arange(n)]
-        else:
+        view = stride >= n
+        if view:
             rows = np.lib.stride_tricks.as_strided(
                 raw[starts[lo] :], shape=(hi - lo, n), strides=(stride, 1), writeable=False
             )
+        else:  # overlapping payloads: not records of this layout
+            rows = np.ascontiguousarray(raw[starts[lo:hi, None] + np.arange(n)])
         bad = np.flatnonzero((rows[:, 0] != 0) | (rows[:, 1] != 1))
         if len(bad):
             k = lo + int(bad[0])
             raise ValueError(f"message {k}: encapsulation {bytes(rows[bad[0], :2]).hex()} is not little-endian CDR")
-        parts.append(np.ascontiguousarray(rows[:, HEADER:]).view(lay.numpy_dtype()).reshape(hi - lo))
+        yield int(lo), int(hi), stride if view else None, rows
+
+
+def decode_many(lay: CdrLayout, data: bytes, starts: np.ndarray) -> np.ndarray:
+    """The payloads ``data[s : s + 4 + size]`` for every ``s`` in ``starts`` as one structured array (M,).
+
+    Headers are checked for all rows (ValueError naming the first bad message); see :func:`decode_fields`
+    to read only some fields.
+    """
+    starts = np.asarray(starts, dtype=np.int64)
+    if len(starts) == 0:
+        return np.zeros(0, dtype=lay.numpy_dtype())
+    raw = np.frombuffer(data, dtype=np.uint8)
+    parts = [
+        np.ascontiguousarray(rows[:, HEADER:]).view(lay.numpy_dtype()).reshape(hi - lo)
+        for lo, hi, _stride, rows in _runs(lay, raw, starts)
+    ]
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def decode_fields(lay: CdrLayout, data: bytes, starts: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+    """``{name: (M, *shape) array}`` of the named fields of the payloads at ``starts`` (copies of those only).
+
+    A run of records at one stride is read through one strided structured view of ``data``, so the other
+    fields are never copied (the hot path of ``quadfleet analyze``).
+    """
+    starts = np.asarray(starts, dtype=np.int64)
+    fields = [lay.field(name) for name in names]
+    if len(starts) == 0:
+        return {f.name: np.zeros((0,) + f.shape, dtype=f.dtype) for f in fields}
+    raw = np.frombuffer(data, dtype=np.uint8)
+    out: dict[str, list[np.ndarray]] = {f.name: [] for f in fields}
+    for lo, hi, stride, rows in _runs(lay, raw, starts):
+        dt = np.dtype(
+            {
+                "names": [f.name for f in fields],
+                "formats": [
+                    (np.dtype(f.dtype).newbyteorder("<"), f.shape) if f.shape else np.dtype(f.dtype) for f in fields
+                ],
+                "offsets": [HEADER + f.offset for f in fields],
+                "itemsize": HEADER + lay.size,
+            }
+        )
+        if stride is not None:
+            view = np.ndarray(shape=(hi - lo,), dtype=dt, buffer=raw, offset=int(starts[lo]), strides=(stride,))
+        else:
+            view = rows.view(dt).reshape(hi - lo)
+        for f in fields:
+            out[f.name].append(np.array(view[f.name]))
+    return {name: parts[0] if len(parts) == 1 else np.concatenate(parts) for name, parts in out.items()}

@@ -167,3 +167,21 @@ def test_writer_compressions_read_back_with_crcs(compression):
     assert {c.compression for c in reader.get_summary().chunk_indexes} == {compression}
     with pytest.raises(ValueError, match="compression 'gzip'"):
         FastMcapWriter(io.BytesIO(), compression="gzip")
+
+
+def test_decode_fields_reads_only_the_named_fields_from_strided_and_gathered_runs():
+    lay = cdr.layout([("t", "float64", ()), ("p", "float64", (2, 3)), ("b", "int64", ())])
+    enc = cdr.CdrEncoder(lay)
+    n = cdr.HEADER + lay.size
+    blob, starts = b"", []
+    for k in range(7):  # a run at stride n + 31 (records), then irregular gaps
+        starts.append(len(blob))
+        blob += enc.encode({"t": k, "p": np.full((2, 3), -k), "b": 10 * k}) + b"r" * (31 if k < 4 else k)
+    got = cdr.decode_fields(lay, blob, np.array(starts), ["b", "p"])
+    assert got["b"].tolist() == [10 * k for k in range(7)] and got["b"].dtype == np.int64
+    assert got["p"].shape == (7, 2, 3) and got["p"][:, 1, 2].tolist() == [-k for k in range(7)]
+    assert set(got) == {"b", "p"}
+    full = cdr.decode_many(lay, blob, np.array(starts))
+    assert np.array_equal(full["p"], got["p"])
+    with pytest.raises(ValueError, match="beyond"):
+        cdr.decode_fields(lay, blob[: starts[-1] + n - 1], np.array(starts), ["t"])
