@@ -27,14 +27,7 @@ from quadfleet.components.inner_common import (
     validate_inertia,
 )
 from quadfleet.components.interface import Component, ParameterSpec, Variable
-from quadfleet.components.outer_common import (
-    CommandOutput,
-    OuterSetup,
-    outer_parameter_specs,
-    outer_variables,
-    validate_outer_parameters,
-    write_limited_branch,
-)
+from quadfleet.components.outer_common import ConsensusOuterLoop, outer_parameter_specs
 
 
 def ccfc_error_acceleration(e_p: np.ndarray, e_v: np.ndarray, gamma0: float, gamma1: float) -> np.ndarray:
@@ -47,7 +40,7 @@ def pd_attitude_acceleration(q_err: np.ndarray, w_err: np.ndarray, k_q: float, k
     return -k_q * q_err - k_w * w_err
 
 
-class OuterCcfc(Component):
+class OuterCcfc(ConsensusOuterLoop):
     """CCFC formation outer loop (spec §5.1): consensus PD on the local errors plus APF avoidance.
 
     Parameters: the shared outer set (:func:`outer_parameter_specs`) and ``gamma0 = 15`` (1/s^2),
@@ -62,39 +55,9 @@ class OuterCcfc(Component):
         ParameterSpec("gamma0", 15.0, "1/s2", "consensus position gain", minimum=0.0, exclusive_minimum=True),
         ParameterSpec("gamma1", 15.0, "1/s", "consensus velocity gain", minimum=0.0, exclusive_minimum=True),
     )
-    STATE = ("_command",)  # + "_hold" under on_link_failure = "hold" (LinkHold)
 
-    def _validate_parameters(self) -> None:
-        validate_outer_parameters(self.name, self.params)
-
-    def _declare(self) -> list[Variable]:
-        self._setup = OuterSetup(self.params)
-        self._command = CommandOutput(self.params)
-        self._hold = self._setup.new_link_hold(self.params["on_link_failure"])
-        if self._hold is not None:  # the receiver's memory is state ("drop" has none)
-            self.STATE = type(self).STATE + ("_hold",)
-        return outer_variables(self.params["n_agents"])
-
-    def _thrust_vector(self, initial: bool = False) -> np.ndarray:
-        s, i = self._setup, self.inputs
-        p, v = i["position"], i["velocity"]
-        s.receive(i, self._hold, initial)  # the active graph, or the held messages (docs/faults.md)
-        e_p, e_v = s.local_errors(i, self._hold)
-        a_av, _ = s.avoidance_or_none(p, v)  # None: no band active, a_av = 0
-        if a_av is None:
-            self.outputs["avoidance"].fill(0.0)
-        else:
-            self.outputs["avoidance"][...] = a_av
-        des = ccfc_error_acceleration(e_p, e_v, self.params["gamma0"], self.params["gamma1"])
-        return s.consensus_thrust_vector(des, s.leader_acceleration(i, self._hold), a_av)
-
-    def _initialize(self, t0: float) -> None:
-        limited = self._command.initialize(self._thrust_vector(True), self.inputs["quaternion"], self.outputs)
-        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
-
-    def _step(self, t: float, h: float) -> None:
-        limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
-        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
+    def error_acceleration(self, e_p: np.ndarray, e_v: np.ndarray) -> np.ndarray:
+        return ccfc_error_acceleration(e_p, e_v, self.params["gamma0"], self.params["gamma1"])
 
 
 class InnerPd(Component):

@@ -29,14 +29,7 @@ from quadfleet.components.inner_common import (
     validate_inertia,
 )
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
-from quadfleet.components.outer_common import (
-    CommandOutput,
-    OuterSetup,
-    outer_parameter_specs,
-    outer_variables,
-    validate_outer_parameters,
-    write_limited_branch,
-)
+from quadfleet.components.outer_common import ConsensusOuterLoop, outer_parameter_specs
 from quadfleet.errors import ScenarioError
 
 
@@ -63,7 +56,7 @@ def homogeneous_attitude_acceleration(
     return -k_q * sig(q_err, alpha1) - k_w * sig(w_err, alpha2)
 
 
-class OuterFtc(Component):
+class OuterFtc(ConsensusOuterLoop):
     """NTSM finite-time formation outer loop (spec §5.2) with the shared APF avoidance.
 
     Parameters: the shared outer set and ``beta_f = 2`` (surface gain), ``gamma_f = 5/3`` (exponent,
@@ -86,44 +79,20 @@ class OuterFtc(Component):
         ),
         ParameterSpec("k_f", 5.0, "m/s2", "switching gain K_f", minimum=0.0),
     )
-    STATE = ("_command",)  # + "_hold" under on_link_failure = "hold" (LinkHold)
 
     def _validate_parameters(self) -> None:
-        validate_outer_parameters(self.name, self.params)
+        super()._validate_parameters()
         if self.params["gamma_f"] >= 2.0:
             raise ScenarioError(f"{self.name}.gamma_f", self.params["gamma_f"], "must be < 2 (1 < gamma_f < 2)")
 
-    def _declare(self) -> list[Variable]:
-        self._setup = OuterSetup(self.params)
-        self._command = CommandOutput(self.params)
-        self._hold = self._setup.new_link_hold(self.params["on_link_failure"])
-        if self._hold is not None:  # the receiver's memory is state ("drop" has none)
-            self.STATE = type(self).STATE + ("_hold",)
-        n = self.params["n_agents"]
-        return outer_variables(n) + [var("sliding", "output", (n, 3), "m", "NTSM sliding variable s_j")]
+    def extra_variables(self, n: int) -> list[Variable]:
+        return [var("sliding", "output", (n, 3), "m", "NTSM sliding variable s_j")]
 
-    def _thrust_vector(self, initial: bool = False) -> np.ndarray:
-        s, i, par = self._setup, self.inputs, self.params
-        p, v = i["position"], i["velocity"]
-        s.receive(i, self._hold, initial)  # the active graph, or the held messages (docs/faults.md)
-        e_p, e_v = s.local_errors(i, self._hold)
-        a_av, _ = s.avoidance_or_none(p, v)  # None: no band active, a_av = 0
+    def error_acceleration(self, e_p: np.ndarray, e_v: np.ndarray) -> np.ndarray:
+        par = self.params
         surf = ntsm_surface(e_p, e_v, par["beta_f"], par["gamma_f"])
-        if a_av is None:
-            self.outputs["avoidance"].fill(0.0)
-        else:
-            self.outputs["avoidance"][...] = a_av
         self.outputs["sliding"][...] = surf
-        des = ntsm_error_acceleration(surf, e_v, par["beta_f"], par["gamma_f"], par["k_f"])
-        return s.consensus_thrust_vector(des, s.leader_acceleration(i, self._hold), a_av)
-
-    def _initialize(self, t0: float) -> None:
-        limited = self._command.initialize(self._thrust_vector(True), self.inputs["quaternion"], self.outputs)
-        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
-
-    def _step(self, t: float, h: float) -> None:
-        limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
-        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
+        return ntsm_error_acceleration(surf, e_v, par["beta_f"], par["gamma_f"], par["k_f"])
 
 
 class InnerFtc(Component):

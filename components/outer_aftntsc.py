@@ -52,6 +52,7 @@ from quadfleet.components.outer_common import (
     NEIGHBOUR_SKIN,
     CommandOutput,
     OuterSetup,
+    attach_link_hold,
     outer_parameter_specs,
     outer_variables,
     validate_outer_parameters,
@@ -290,9 +291,7 @@ class OuterAftntsc(Component):
         n = P["n_agents"]
         self._setup = OuterSetup(P)
         self._command = CommandOutput(P)
-        self._hold = self._setup.new_link_hold(P["on_link_failure"])
-        if self._hold is not None:  # the receiver's memory is state ("drop" has none)
-            self.STATE = type(self).STATE + ("_hold",)
+        attach_link_hold(self)  # the receiver's memory under "hold" (state); None under "drop"
         shared = [v for v in outer_variables(n) if v.name not in ("avoidance", "branch")]
         return shared + [
             var("rho", "output", (n, 3), "m/s", "sliding variable rho = y_dot + iota1 phi(y) (eq. 8, §2.5)"),

@@ -20,7 +20,10 @@ so that the contract of ``docs/architecture.md`` is implemented once:
   :meth:`OuterSetup.apply_links` instead);
 - :class:`CommandOutput` — the output step ``U -> outputs``: actuation ``force`` (Mode D) writes ``U``,
   ``|U|``, ``Q_d = [0,0,0,1]`` and zero desired rates; actuation ``thrust`` (Mode C) runs ``U`` through
-  :class:`~quadfleet.components.attitude_command.AttitudeCommandShaper`.
+  :class:`~quadfleet.components.attitude_command.AttitudeCommandShaper`;
+- :func:`attach_link_hold` — an outer loop's receiver memory ("hold") and its place in ``STATE``;
+- :class:`ConsensusOuterLoop` — the whole component frame of the baselines (CCFC, FTC): they give only
+  their desired error acceleration.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ import scipy.sparse
 
 from quadfleet.components import avoidance, formation, neighbours
 from quadfleet.components.attitude_command import AttitudeCommandShaper, vecdot
-from quadfleet.components.interface import ParameterSpec, Variable, var
+from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.errors import ScenarioError
 
 #: spec §4.1 obstacles ``p_bk`` (x = leader x at t = 20, 40, 60 s)
@@ -916,3 +919,61 @@ class CommandOutput:
     ) -> np.ndarray | None:
         """Write the outputs for ``U`` held over the step of size ``h``; return the (N,) limit mask (or None)."""
         return self._write(outputs, U, Q, h, position, velocity)
+
+
+def attach_link_hold(comp: Component) -> None:
+    """``comp._hold``: the receiver's memory for ``comp.params["on_link_failure"]`` (None for "drop"), made
+    part of the component's ``STATE`` when it exists (so get_state/set_state snapshot it)."""
+    comp._hold = comp._setup.new_link_hold(comp.params["on_link_failure"])
+    if comp._hold is not None:
+        comp.STATE = type(comp).STATE + ("_hold",)
+
+
+class ConsensusOuterLoop(Component):
+    """The frame of the baseline outer loops (spec §5): local errors on the active graph or the held
+    messages, the APF avoidance ``a_av``, the consensus thrust vector and the command output.
+
+    A subclass gives :meth:`error_acceleration` (the desired ``e_v_dot`` from the local errors) and may
+    append ports in :meth:`extra_variables`; everything else is the same for CCFC and FTC.
+    """
+
+    KIND = "outer"
+    STATE = ("_command",)  # + "_hold" under on_link_failure = "hold" (attach_link_hold)
+
+    def _validate_parameters(self) -> None:
+        validate_outer_parameters(self.name, self.params)
+
+    def _declare(self) -> list[Variable]:
+        self._setup = OuterSetup(self.params)
+        self._command = CommandOutput(self.params)
+        attach_link_hold(self)
+        return outer_variables(self.params["n_agents"]) + self.extra_variables(self.params["n_agents"])
+
+    def extra_variables(self, n: int) -> list[Variable]:
+        """Method-specific ports appended to :func:`outer_variables` (none by default)."""
+        return []
+
+    def error_acceleration(self, e_p: np.ndarray, e_v: np.ndarray) -> np.ndarray:
+        """The desired error acceleration (N, 3) from the local errors (the method's law)."""
+        raise NotImplementedError
+
+    def _thrust_vector(self, initial: bool = False) -> np.ndarray:
+        s, i = self._setup, self.inputs
+        p, v = i["position"], i["velocity"]
+        s.receive(i, self._hold, initial)  # the active graph, or the held messages (docs/faults.md)
+        e_p, e_v = s.local_errors(i, self._hold)
+        a_av, _ = s.avoidance_or_none(p, v)  # None: no band active, a_av = 0
+        if a_av is None:
+            self.outputs["avoidance"].fill(0.0)
+        else:
+            self.outputs["avoidance"][...] = a_av
+        des = self.error_acceleration(e_p, e_v)
+        return s.consensus_thrust_vector(des, s.leader_acceleration(i, self._hold), a_av)
+
+    def _initialize(self, t0: float) -> None:
+        limited = self._command.initialize(self._thrust_vector(True), self.inputs["quaternion"], self.outputs)
+        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
+
+    def _step(self, t: float, h: float) -> None:
+        limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
+        write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
