@@ -15,6 +15,7 @@ from quadfleet.components.interface import Component
 from quadfleet.cosim.fault_wiring import active_fault_models, add_fault_models
 from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.errors import ScenarioError
+from quadfleet.fmus.adapter import plain_value
 from quadfleet.scenarios.schema import adjacency_matrix, pinning_vector
 
 # method -> (outer class path, inner class path)
@@ -103,14 +104,6 @@ def _gains(sc: dict, method: str, loop: str) -> dict[str, Any]:
     table = dict(sc.get("controllers", {}).get(method, {}).get(loop, {}))
     table.pop("backend", None)
     return table
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 # --- backends: native class or exported FMU, per component ------------------------------------------------
@@ -461,7 +454,7 @@ def resolved_scenario(sc: dict, system: SystemDescription) -> dict:
         table = ctrl.setdefault(sc["method"], {}).setdefault(loop, {})
         for key, value in comp.params.items():
             if key not in shared[loop]:
-                table[key] = _plain(value)
+                table[key] = plain_value(value)
     out["controllers"] = ctrl
     return out
 

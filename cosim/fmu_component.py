@@ -50,7 +50,7 @@ import numpy as np
 
 from quadfleet.components.interface import Component, Variable
 from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
-from quadfleet.fmus.adapter import CONFIG_FILE, PERSISTENT_MARK, parse_reports
+from quadfleet.fmus.adapter import CONFIG_FILE, PERSISTENT_MARK, parse_reports, plain_value
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 _ELEMENT = re.compile(r"^(?P<base>[A-Za-z_]\w*)\[(?P<index>\d+(?:,\d+)*)\]$")
@@ -392,20 +392,20 @@ class FmuComponent(Component):
                 if not _same(value, resolved[key]):
                     raise ScenarioError(
                         f"{self.name}.{key}",
-                        _plain(value),
-                        f"fixed at {_plain(resolved[key])!r} when the FMU {self.fmu_path.name} was exported; "
-                        f"rebuild it (quadfleet.fmus.build.build_fmu(..., {key}={_plain(value)!r}))",
+                        plain_value(value),
+                        f"fixed at {plain_value(resolved[key])!r} when the FMU {self.fmu_path.name} was exported; "
+                        f"rebuild it (quadfleet.fmus.build.build_fmu(..., {key}={plain_value(value)!r}))",
                     )
             elif key in self._empty:
                 if np.size(value) != 0:
                     raise ScenarioError(
                         f"{self.name}.{key}",
-                        _plain(value),
+                        plain_value(value),
                         f"exported with no entries (shape {tuple(self._empty[key])}) in {self.fmu_path.name}; "
                         "rebuild the FMU with export parameters of the wanted length",
                     )
             elif key not in self._fmu_parameters:
-                raise ScenarioError(f"{self.name}.{key}", _plain(value), "unknown parameter")
+                raise ScenarioError(f"{self.name}.{key}", plain_value(value), "unknown parameter")
         for key, value in given.items():
             if key in self._fmu_parameters:
                 resolved[key] = self._set_parameter(self._fmu_parameters[key], value)
@@ -426,14 +426,16 @@ class FmuComponent(Component):
         try:
             arr = np.asarray(value, dtype=v.dtype)
         except (TypeError, ValueError):
-            raise ScenarioError(field, _plain(value), "expected a number or an array of numbers") from None
+            raise ScenarioError(field, plain_value(value), "expected a number or an array of numbers") from None
         if v.kind == "Integer" and not np.all(np.asarray(value) == arr):
-            raise ScenarioError(field, _plain(value), "expected an integer")
+            raise ScenarioError(field, plain_value(value), "expected an integer")
         try:
             arr = np.broadcast_to(arr, v.shape)
         except ValueError:
             raise ScenarioError(
-                field, _plain(value), f"expected shape {v.shape} (as exported in {self.fmu_path.name}), got {arr.shape}"
+                field,
+                plain_value(value),
+                f"expected shape {v.shape} (as exported in {self.fmu_path.name}), got {arr.shape}",
             ) from None
         values = arr.ravel().tolist()
         setter = f"set{_FMPY_NAMES[self.fmi_version][v.kind]}"
@@ -705,14 +707,6 @@ def _prune_extractions(cache: Path, name: str) -> None:
     found.sort(key=lambda d: d.stat().st_mtime_ns, reverse=True)
     for old in found[KEEP_EXTRACTIONS:]:
         shutil.rmtree(old, ignore_errors=True)
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 def _value_of(start: Any, v: FmuVariable) -> Any:

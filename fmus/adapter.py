@@ -328,14 +328,17 @@ def insert_after(root: Any, anchor_tags: tuple[str, ...], element: Any) -> None:
 
 
 # --- failures -----------------------------------------------------------------------------------------
-def _plain(value: Any) -> Any:
-    """A JSON-able rendering of a parameter value (numpy -> lists)."""
+def plain_value(value: Any) -> Any:
+    """A JSON-able rendering of a parameter value: numpy arrays -> nested lists, numpy scalars -> Python
+    numbers, tuples -> lists, dicts and lists element by element; anything else its ``repr``."""
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [plain_value(v) for v in value]
+    if isinstance(value, dict):
+        return {k: plain_value(v) for k, v in value.items()}
     if isinstance(value, (str, int, float, bool)) or value is None:
         return value
     return repr(value)
@@ -475,7 +478,7 @@ class ComponentHost:
             "time": float(t),
         }
         if errors is not None and isinstance(exc, errors.ScenarioError):
-            report.update(error="ScenarioError", field=exc.field, value=_plain(exc.value), reason=exc.reason)
+            report.update(error="ScenarioError", field=exc.field, value=plain_value(exc.value), reason=exc.reason)
         elif errors is not None and isinstance(exc, errors.DivergenceError):
             report.update(error="DivergenceError", time=float(exc.time), reason=exc.reason)
         elif errors is not None and isinstance(exc, errors.ComponentError):

@@ -94,19 +94,6 @@ def default_build_dir() -> Path:
     return Path.home() / ".cache" / "quadfleet" / "fmus"
 
 
-def _plain(value: Any) -> Any:
-    """JSON-able form of a parameter value (numpy arrays -> nested lists)."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    return value
-
-
 def _bundle_sources() -> list[tuple[str, Path]]:
     """(path inside resources, source file) for the bundled package: core/ and components/."""
     core = Path(quadfleet.__file__).resolve().parent
@@ -143,7 +130,7 @@ def fmu_config(
     role = role_of(component)
     names = {p.name for p in cls.PARAMETERS}
     structural = {k: v for k, v in (("n_agents", int(n_agents)), ("actuation", actuation)) if k in names}
-    given = _plain(dict(parameters or {}))
+    given = adapter.plain_value(dict(parameters or {}))
     for key in STRUCTURAL:
         if key in given and key in structural and given[key] != structural[key]:
             raise ScenarioError(
