@@ -186,7 +186,7 @@ def _runs(lay: CdrLayout, raw: np.ndarray, starts: np.ndarray):
 
     ``rows`` is a strided view of ``raw`` where the payloads do not overlap (a topic's block of records,
     as the run log writes them; ``stride`` its byte stride), a gathered copy otherwise (``stride`` None).
-    Checks bounds and every header.
+    Checks bounds and every header (ValueError naming the first bad message).
     """
     n = HEADER + lay.size
     if starts.min() < 0 or starts.max() + n > len(raw):
@@ -207,23 +207,6 @@ def _runs(lay: CdrLayout, raw: np.ndarray, starts: np.ndarray):
             k = lo + int(bad[0])
             raise ValueError(f"message {k}: encapsulation {bytes(rows[bad[0], :2]).hex()} is not little-endian CDR")
         yield int(lo), int(hi), stride if view else None, rows
-
-
-def decode_many(lay: CdrLayout, data: bytes, starts: np.ndarray) -> np.ndarray:
-    """The payloads ``data[s : s + 4 + size]`` for every ``s`` in ``starts`` as one structured array (M,).
-
-    Headers are checked for all rows (ValueError naming the first bad message); see :func:`decode_fields`
-    to read only some fields.
-    """
-    starts = np.asarray(starts, dtype=np.int64)
-    if len(starts) == 0:
-        return np.zeros(0, dtype=lay.numpy_dtype())
-    raw = np.frombuffer(data, dtype=np.uint8)
-    parts = [
-        np.ascontiguousarray(rows[:, HEADER:]).view(lay.numpy_dtype()).reshape(hi - lo)
-        for lo, hi, _stride, rows in _runs(lay, raw, starts)
-    ]
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def decode_fields(lay: CdrLayout, data: bytes, starts: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:

@@ -104,7 +104,7 @@ def test_the_ros2_decoder_reads_our_messages():
     assert np.array_equal(np.array(msg.x), v["x"].ravel())
 
 
-def test_decode_many_gathers_rows_and_checks_headers():
+def test_decode_fields_gathers_rows_and_checks_headers():
     lay = cdr.layout([("t", "float64", ()), ("p", "float64", (2,))])
     enc = cdr.CdrEncoder(lay)
     blob = b"junk"
@@ -112,12 +112,12 @@ def test_decode_many_gathers_rows_and_checks_headers():
     for k in range(5):
         starts.append(len(blob))
         blob += enc.encode({"t": k, "p": [k, -k]}) + b"x" * k  # other records between the payloads
-    rec = cdr.decode_many(lay, blob, np.array(starts))
+    rec = cdr.decode_fields(lay, blob, np.array(starts), ["t", "p"])
     assert rec["t"].tolist() == [0, 1, 2, 3, 4] and rec["p"][:, 1].tolist() == [0, -1, -2, -3, -4]
     bad = bytearray(blob)
     bad[starts[3] + 1] = 0  # big-endian encapsulation
     with pytest.raises(ValueError, match="message 3"):
-        cdr.decode_many(lay, bytes(bad), np.array(starts))
+        cdr.decode_fields(lay, bytes(bad), np.array(starts), ["t"])
     with pytest.raises(ValueError, match="bytes"):
         cdr.decode(lay, blob[starts[0] : starts[0] + 10])
 
@@ -181,7 +181,7 @@ def test_decode_fields_reads_only_the_named_fields_from_strided_and_gathered_run
     assert got["b"].tolist() == [10 * k for k in range(7)] and got["b"].dtype == np.int64
     assert got["p"].shape == (7, 2, 3) and got["p"][:, 1, 2].tolist() == [-k for k in range(7)]
     assert set(got) == {"b", "p"}
-    full = cdr.decode_many(lay, blob, np.array(starts))
-    assert np.array_equal(full["p"], got["p"])
+    one_by_one = [cdr.decode(lay, blob[s0 : s0 + n])["p"] for s0 in starts]
+    assert np.array_equal(np.array(one_by_one), got["p"])
     with pytest.raises(ValueError, match="beyond"):
         cdr.decode_fields(lay, blob[: starts[-1] + n - 1], np.array(starts), ["t"])
