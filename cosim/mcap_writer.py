@@ -24,9 +24,6 @@ OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_METADATA = 0x07, 0x08, 0x0B, 0x0C
 OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0D, 0x0E, 0x0F
 
-#: chunk compressions this writer produces ("" = none); MCAP names
-COMPRESSIONS = ("zstd", "lz4", "")
-
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
 
 
@@ -48,24 +45,12 @@ class FastMcapWriter:
     """Write an MCAP file: ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata``,
     ``finish``. Schemas and channels are written before the first chunk and repeated in the summary."""
 
-    def __init__(
-        self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 1, compression: str = "zstd"
-    ):
+    def __init__(self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 1):
         self._out = stream
         self._pos = 0
         self._crc = 0
         self._chunk_size = chunk_size
-        if compression not in COMPRESSIONS:
-            raise ValueError(f"compression {compression!r} is not one of {COMPRESSIONS}")
-        self._compression = compression
-        if compression == "zstd":
-            self._compress = zstandard.ZstdCompressor(level=compression_level).compress
-        elif compression == "lz4":
-            import lz4.frame
-
-            self._compress = lambda raw: lz4.frame.compress(raw, compression_level=0)
-        else:
-            self._compress = bytes
+        self._zstd = zstandard.ZstdCompressor(level=compression_level)
         self._schemas: list[bytes] = []
         self._channels: list[bytes] = []
         self._chunk = bytearray()
@@ -205,10 +190,10 @@ class FastMcapWriter:
         if not self._chunk:
             return
         raw = bytes(self._chunk)
-        comp = self._compress(raw)
+        comp = self._zstd.compress(raw)
         body = (
             struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(raw), zlib.crc32(raw))
-            + _string(self._compression)
+            + _string("zstd")
             + struct.pack("<Q", len(comp))
             + comp
         )
@@ -231,7 +216,7 @@ class FastMcapWriter:
                 + struct.pack("<I", len(offsets))
                 + offsets
                 + struct.pack("<Q", index_length)
-                + _string(self._compression)
+                + _string("zstd")
                 + struct.pack("<QQ", len(comp), len(raw)),
             )
         )

@@ -152,23 +152,6 @@ def test_message_block_writes_the_bytes_of_single_messages():
     assert got == [(k, payloads[k].tobytes()) for k in range(700)]
 
 
-@pytest.mark.parametrize("compression", ["zstd", "lz4", ""])
-def test_writer_compressions_read_back_with_crcs(compression):
-    buf = io.BytesIO()
-    w = FastMcapWriter(buf, chunk_size=4096, compression=compression)
-    w.start()
-    sid = w.register_schema("s", "ros2msg", b"uint8[40] data\n")
-    ch = w.register_channel("/a", "cdr", sid)
-    payloads = np.random.default_rng(5).integers(0, 256, size=(300, 40), dtype=np.uint8)
-    w.add_message_block(ch, np.arange(300, dtype=np.int64), payloads, 0)
-    w.finish()
-    reader = make_reader(io.BytesIO(buf.getvalue()), validate_crcs=True)
-    assert [m.data for _s, _c, m in reader.iter_messages()] == [row.tobytes() for row in payloads]
-    assert {c.compression for c in reader.get_summary().chunk_indexes} == {compression}
-    with pytest.raises(ValueError, match="compression 'gzip'"):
-        FastMcapWriter(io.BytesIO(), compression="gzip")
-
-
 def test_decode_fields_reads_only_the_named_fields_from_strided_and_gathered_runs():
     lay = cdr.layout([("t", "float64", ()), ("p", "float64", (2, 3)), ("b", "int64", ())])
     enc = cdr.CdrEncoder(lay)
