@@ -703,10 +703,10 @@ def _extraction_intact(folder: Path) -> bool:
 
 
 def _prune_extractions(cache: Path, name: str) -> None:
-    found = [d for d in cache.glob(f"{name}*-{'?' * 16}") if _BUILD_HASH.sub("", d.name[:-17]) == name]
-    found.sort(key=lambda d: d.stat().st_mtime_ns, reverse=True)
-    for old in found[KEEP_EXTRACTIONS:]:
-        shutil.rmtree(old, ignore_errors=True)
+    from quadfleet.fmus.build import keep_newest
+
+    same_fmu = (d for d in cache.glob(f"{name}*-{'?' * 16}") if _BUILD_HASH.sub("", d.name[:-17]) == name)
+    keep_newest(same_fmu, KEEP_EXTRACTIONS)
 
 
 def _value_of(start: Any, v: FmuVariable) -> Any:

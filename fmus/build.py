@@ -25,6 +25,7 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -204,13 +205,24 @@ KEEP_PER_STEM = 4
 
 def prune_cache(folder: Path, stem: str, keep: int = KEEP_PER_STEM) -> list[Path]:
     """Delete all but the ``keep`` newest cached FMUs named ``<stem>_<12 hex>.fmu``; return the deleted."""
-    cached = sorted(folder.glob(f"{stem}_{'?' * 12}.fmu"), key=lambda p: p.stat().st_mtime_ns, reverse=True)
+    return keep_newest(folder.glob(f"{stem}_{'?' * 12}.fmu"), keep)
+
+
+def keep_newest(paths: Iterable[Path], keep: int) -> list[Path]:
+    """Delete all but the ``keep`` most recently modified of ``paths`` (files or folders); return the deleted.
+
+    The cache policy of the FMU build cache and of the FMU extraction cache (``cosim/fmu_component.py``).
+    """
+    ordered = sorted(paths, key=lambda p: p.stat().st_mtime_ns, reverse=True)
     removed = []
-    for old in cached[keep:]:
+    for old in ordered[keep:]:
         try:
-            old.unlink()
+            if old.is_dir():
+                shutil.rmtree(old)
+            else:
+                old.unlink()
             removed.append(old)
-        except OSError:  # removed concurrently
+        except OSError:  # removed concurrently, or a read-only cache
             pass
     return removed
 
