@@ -45,3 +45,12 @@ def numpy_reference():
         jit.reset()
         yield
     jit.reset()
+
+
+@pytest.fixture
+def numpy_path(monkeypatch):
+    """:func:`numpy_reference` for one test: components built in it take the numpy reference path."""
+    monkeypatch.setenv("QUADFLEET_NUMBA", "0")
+    jit.reset()
+    yield
+    jit.reset()

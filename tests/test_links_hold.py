@@ -41,11 +41,8 @@ RTOL = 1e-12
 
 
 @pytest.fixture(autouse=True)
-def numpy_path():
-    """The numpy reference path (the kernels agree only to rounding); restored afterwards."""
-    jit.use_numpy_path()
-    yield
-    jit.reset()
+def _numpy_path(numpy_path):
+    """The numpy reference path (the kernels agree only to rounding; conftest ``numpy_path``)."""
 
 
 def sample(rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -391,8 +388,8 @@ def test_compiled_path_keeps_the_memory_and_falls_back_to_numpy_during_an_outage
         fast = started(OuterAftntsc, HOLD, x)
         assert fast._kernels is not None
     finally:
-        monkeypatch.delenv("QUADFLEET_NUMBA")
-        jit.use_numpy_path()
+        monkeypatch.setenv("QUADFLEET_NUMBA", "0")  # back to the numpy reference path
+        jit.reset()
     ref = started(OuterAftntsc, HOLD, x)
     assert ref._kernels is None
     la = np.ones((N, N))

@@ -27,19 +27,10 @@ KERNEL_OUTPUTS = ("U", "rho", "y", "y_dot", "n", "sigma", "f_bar", "avoidance", 
 
 
 @pytest.fixture
-def numpy_path(monkeypatch):
-    monkeypatch.setenv("QUADFLEET_NUMBA", "0")
-    jit.reset()
-    yield
-    jit.reset()
-
-
-@pytest.fixture
 def kernel_path(monkeypatch):
-    """The numba kernels for the components built in the test (a pin left by another module is undone)."""
+    """The numba kernels for the components built in the test."""
     pytest.importorskip("numba")
     monkeypatch.setenv("QUADFLEET_NUMBA", "1")
-    monkeypatch.setattr(jit, "_source", {})  # jit.use_numpy_path() of an earlier test in this process
     jit.reset()
     yield jit.kernels()
     jit.reset()
@@ -338,7 +329,6 @@ def test_generated_run_bit_identical_on_the_kernels_and_close_on_numpy(monkeypat
 
     if path == "numba":
         pytest.importorskip("numba")
-        monkeypatch.setattr(jit, "_source", {})  # a pin left by another module (jit.use_numpy_path)
     monkeypatch.setenv("QUADFLEET_NUMBA", "1" if path == "numba" else "0")
 
     def run(threshold: int) -> tuple[dict[str, np.ndarray], object]:
