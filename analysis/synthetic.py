@@ -90,6 +90,7 @@ def write_log(
         for field, values in topics[name].fields.items():
             comp.outputs[field][...] = values[k]
         log.log_signals(name, float(row["t"]))
+        log.end_step()
         t_last = float(row["t"])
     for e in pending:
         log.event(*e)

@@ -362,6 +362,17 @@ class InnerAftntsc(Component):
 
     def _step_compiled(self, h: float) -> None:
         """:meth:`_evaluate`, :meth:`_publish` and the state update in one ``jit_kernels`` call (see ``jit``)."""
+        # the states are replaced, not changed in place, as on the numpy path
+        a, s, b, gbar = (np.array(v, dtype=float) for v in (self._a, self._s, self._b, self._gbar))
+        self._kernels.inner_step(*self.compiled_step_args(h, a, s, b, gbar))
+        self.outputs["branch"].fill(0)
+        self._a, self._s, self._b, self._gbar = a, s, b, gbar
+
+    def compiled_step_args(self, h: float, a: np.ndarray, s: np.ndarray, b: np.ndarray, gbar: np.ndarray) -> tuple:
+        """The arguments of ``jit_kernels.inner_step`` on the states given (updated in place by the kernel).
+
+        Shared with the compiled loop (``jit_loop``), which passes the component's own state arrays.
+        """
         if h != self._k_h:
             g = self._gains
             c1, c3 = sliding.phi_cubic_coefficients(g.eps_a)
@@ -369,12 +380,8 @@ class InnerAftntsc(Component):
             self._k_prm = np.array([g.k3, g.k4, g.nu_q, g.iota2, g.eps_a, c1, c3, g.lam3, g.lam4, g.nu1, h, *adapt])
             self._k_h = h
         i, o = self.inputs, self.outputs
-        # the states are replaced, not changed in place, as on the numpy path
-        a, s, b, gbar = (np.array(v, dtype=float) for v in (self._a, self._s, self._b, self._gbar))
-        self._kernels.inner_step(
+        return (
             i["quaternion"], i["angular_velocity"], i["attitude_desired"], i["rate_desired"], i["rate_desired_dot"],
             self._inertia, self._gyro, self._k_prm, self._gains.lump_known, a, s, b, gbar, o["torque"], o["x"],
             o["a"], o["a_dot"], o["s_gain"], o["b_gain"], o["switch_filtered"], o["attitude_error"],
         )  # fmt: skip
-        o["branch"].fill(0)
-        self._a, self._s, self._b, self._gbar = a, s, b, gbar

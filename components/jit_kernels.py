@@ -248,6 +248,45 @@ def outer_advance(prm, switch, y_dot, limited, y, n_gain, sigma, f_bar):
             y[j, c] = y[j, c] + h * y_dot[j, c]
 
 
+@_jit
+def outer_step_force(p, v, p0, v0, a0, H_ptr, H_idx, H_val, D, C, r_in, r_out, pair_w, nb_ptr, nb_idx, known,
+                     pin, m_over_d, w_obs, w_rep, prm, y, n_gain, sigma, f_bar, U, rho_o, y_o, y_dot_o, n_o,
+                     sigma_o, fbar_o, avoid_o, switch, adv, none, thrust_vector_o, thrust_o, branch_o):  # fmt: skip
+    """One AFTNTSC outer-loop step in actuation "force" (Mode D): :func:`outer_evaluate`, the command
+    output (``CommandOutput``: thrust_vector = U, thrust = |U| as a plain sum of squares, branch 0) and
+    :func:`outer_advance` with nobody limited (``none``, all False); the states are updated in place.
+
+    One call instead of two kernels and a numpy command step, so that the component's step and the
+    compiled loop (``jit_loop``) run the same code.
+    """
+    outer_evaluate(p, v, p0, v0, a0, H_ptr, H_idx, H_val, D, C, r_in, r_out, pair_w, nb_ptr, nb_idx, known,
+                   pin, m_over_d, w_obs, w_rep, prm, y, n_gain, sigma, f_bar, U, rho_o, y_o, y_dot_o, n_o,
+                   sigma_o, fbar_o, avoid_o, switch)  # fmt: skip
+    for j in range(U.shape[0]):
+        u0, u1, u2 = U[j, 0], U[j, 1], U[j, 2]
+        thrust_vector_o[j, 0] = u0
+        thrust_vector_o[j, 1] = u1
+        thrust_vector_o[j, 2] = u2
+        thrust_o[j] = math.sqrt((u0 * u0 + u1 * u1) + u2 * u2)
+        branch_o[j] = 0
+    outer_advance(adv, switch, y_dot_o, none, y, n_gain, sigma, f_bar)
+
+
+@_jit
+def leader_outputs(t, consts, pos_o, vel_o, acc_o):
+    """LeaderReference outputs at ``t``: :func:`quadfleet.components.leader.leader_values` on the rows of
+    ``consts`` (6, 3) = its ``leader_constants`` (origin, velocity, amplitude, frequency, amplitude
+    frequency, -amplitude frequency^2), the same operations in the same order with libm sin / cos.
+    """
+    for i in range(3):
+        x = consts[3, i] * t
+        s = math.sin(x)
+        c = math.cos(x)
+        pos_o[i] = consts[0, i] + consts[1, i] * t + consts[2, i] * s
+        vel_o[i] = consts[1, i] + consts[4, i] * c
+        acc_o[i] = consts[5, i] * s
+
+
 # --- inner loop --------------------------------------------------------------------------------------------
 @_jit
 def inner_step(Q, w, Qd, wd, wd_dot, inertia, gyro, prm, lump_known, a, s, b, gbar,
@@ -446,3 +485,36 @@ def plant_rk4(x, u, torque, inv_m, inv_i, gyro, g, thrust_mode, dist, sines, h, 
         for c in range(6, 10):
             xn[j, c] = xn[j, c] / norm
     return 0
+
+
+@_jit
+def plant_step(t, h, substeps, x, xw, xn, u, torque, inv_m, inv_i, gyro, g, thrust_mode, dist, sines, wf, wg,
+               disturbed, tol, pos_o, vel_o, quat_o, omega_o):  # fmt: skip
+    """QuadrotorPlant._step over [t, t + h]: ``substeps`` :func:`plant_rk4` steps, then the outputs.
+
+    ``x`` (N, 13) is the state, updated in place only when every sub-step succeeded; ``xw``, ``xn`` are
+    scratch buffers of its shape. The disturbance sines at the RK4 stage times are those of
+    ``QuadrotorPlant._step_compiled`` (libm). Returns -1, or the index of the failing sub-step (``xn``
+    then holds its state before renormalisation, for the component's diagnosis).
+    """
+    hs = h / substeps
+    xw[:, :] = x
+    for k in range(substeps):
+        tk = t + k * hs
+        if disturbed:
+            tm, te = tk + 0.5 * hs, tk + hs
+            sines[0, 0], sines[0, 1] = math.sin(wf * tk), math.sin(wg * tk)
+            sines[1, 0], sines[1, 1] = math.sin(wf * tm), math.sin(wg * tm)
+            sines[2, 0], sines[2, 1] = math.sin(wf * te), math.sin(wg * te)
+        if plant_rk4(xw, u, torque, inv_m, inv_i, gyro, g, thrust_mode, dist, sines, hs, tol, xn):
+            return k
+        xw[:, :] = xn
+    x[:, :] = xw
+    for j in range(x.shape[0]):
+        for c in range(3):
+            pos_o[j, c] = x[j, c]
+            vel_o[j, c] = x[j, 3 + c]
+            omega_o[j, c] = x[j, 10 + c]
+        for c in range(4):
+            quat_o[j, c] = x[j, 6 + c]
+    return -1

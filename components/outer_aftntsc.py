@@ -442,18 +442,37 @@ class OuterAftntsc(Component):
 
     def _step_compiled(self, h: float) -> None:
         """:meth:`evaluate`, the command output and :meth:`_advance` with ``jit_kernels`` (see ``jit``)."""
-        P = self.params
-        s = self._setup
         inp, out = self.inputs, self.outputs
-        if h != self._k_h:
-            names = ("tau", "beta", "mu", "sigma0", "gamma", "chi0", "n_max", "sigma_max")
-            self._k_adv = np.array([h, *(float(P[k]) for k in names)])
-            self._k_h = h
         # the states are replaced, not changed in place, as on the numpy path
         y, n_gain = np.array(self.y, dtype=float), np.array(self.n_gain, dtype=float)
         sigma, f_bar = np.array(self.sigma, dtype=float), np.array(self.f_bar, dtype=float)
+        if self._command.shaper is None:  # actuation "force": the whole step in one kernel
+            self._kernels.outer_step_force(*self.compiled_step_args(h, y, n_gain, sigma, f_bar))
+            self.y, self.n_gain, self.sigma, self.f_bar = y, n_gain, sigma, f_bar
+            return
+        self._kernels.outer_evaluate(*self._evaluate_args(y, n_gain, sigma, f_bar))
+        out["branch"].fill(0)
+        limited = self._command.step(self._k_U, inp["quaternion"], h, out, inp["position"], inp["velocity"])
+        if not self._write_branch(limited):
+            limited = self._k_none
+        self._kernels.outer_advance(self._advance_parameters(h), self._k_switch, out["y_dot"], limited, y, n_gain,
+                                    sigma, f_bar)  # fmt: skip
+        self.y, self.n_gain, self.sigma, self.f_bar = y, n_gain, sigma, f_bar
+
+    def _advance_parameters(self, h: float) -> np.ndarray:
+        """[h, tau, beta, mu, sigma0, gamma, chi0, n_max, sigma_max] for ``outer_advance`` (cached per h)."""
+        if h != self._k_h:
+            names = ("tau", "beta", "mu", "sigma0", "gamma", "chi0", "n_max", "sigma_max")
+            self._k_adv = np.array([h, *(float(self.params[k]) for k in names)])
+            self._k_h = h
+        return self._k_adv
+
+    def _evaluate_args(self, y: np.ndarray, n_gain: np.ndarray, sigma: np.ndarray, f_bar: np.ndarray) -> tuple:
+        """The arguments of ``jit_kernels.outer_evaluate`` on the states given (updated by the caller)."""
+        s = self._setup
+        inp, out = self.inputs, self.outputs
         H_ptr, H_idx, H_val, nb_ptr, nb_idx = self._kernel_graph()
-        self._kernels.outer_evaluate(
+        return (
             inp["position"], inp["velocity"], inp["leader_position"], inp["leader_velocity"],
             inp["leader_acceleration"], H_ptr, H_idx, H_val, s.offsets, s.obstacle_centers, s.obstacle_inner,
             s.obstacle_outer, s.pair_weights, nb_ptr, nb_idx, self._known, self._k_pin, self._k_m_over_d,
@@ -461,12 +480,20 @@ class OuterAftntsc(Component):
             out["y"], out["y_dot"], out["n_gain"], out["sigma"], out["switch_filtered"], out["avoidance"],
             self._k_switch,
         )  # fmt: skip
-        out["branch"].fill(0)
-        limited = self._command.step(self._k_U, inp["quaternion"], h, out, inp["position"], inp["velocity"])
-        if not self._write_branch(limited):
-            limited = self._k_none
-        self._kernels.outer_advance(self._k_adv, self._k_switch, out["y_dot"], limited, y, n_gain, sigma, f_bar)
-        self.y, self.n_gain, self.sigma, self.f_bar = y, n_gain, sigma, f_bar
+
+    def compiled_step_args(
+        self, h: float, y: np.ndarray, n_gain: np.ndarray, sigma: np.ndarray, f_bar: np.ndarray
+    ) -> tuple:
+        """The arguments of ``jit_kernels.outer_step_force`` (actuation "force", every link up).
+
+        Shared with the compiled loop (``jit_loop``), which passes the component's own state arrays and
+        keeps the tuple while the graph is constant (no Verlet lists, no link outage).
+        """
+        out = self.outputs
+        return (
+            *self._evaluate_args(y, n_gain, sigma, f_bar), self._advance_parameters(h), self._k_none,
+            out["thrust_vector"], out["thrust"], out["branch"],
+        )  # fmt: skip
 
     # --- the law ------------------------------------------------------------------------------------
     def _surface(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:

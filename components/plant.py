@@ -521,6 +521,8 @@ class QuadrotorPlant(Component):
         self._write_outputs()
         self._kernels = jit.kernels()  # None: the numpy path
         self._k_sines = np.zeros((3, 2))
+        self._k_xw = np.empty_like(self._x)  # plant_step's scratch: the sub-step state and the RK4 result
+        self._k_xn = np.empty_like(self._x)
         self._k_dist = np.ascontiguousarray(self.model.disturbance_columns.reshape(2, self.params["n_agents"], 13))
 
     def _write_outputs(self) -> None:
@@ -555,34 +557,30 @@ class QuadrotorPlant(Component):
         self._write_outputs()
 
     def _step_compiled(self, t: float, h: float) -> None:
-        """:meth:`_step` with one ``jit_kernels.plant_rk4`` call per sub-step (see ``jit``)."""
+        """:meth:`_step` in one ``jit_kernels.plant_step`` call (see ``jit``); the state is updated in place."""
+        failed = self._kernels.plant_step(t, h, *self.compiled_step_args())
+        if failed >= 0:
+            hs = h / self.params["substeps"]
+            tol = self.params["quaternion_drift_tolerance"]
+            raise DivergenceError(t + failed * hs + hs, self._diagnose(self._k_xn, tol))
+
+    def compiled_step_args(self) -> tuple:
+        """The arguments of ``jit_kernels.plant_step`` after (t, h): the live state, scratch, inputs, outputs.
+
+        Shared with the compiled loop (``jit_loop``), which runs the same kernel on the same buffers.
+        """
         model = self.model
-        m = self.params["substeps"]
-        hs = h / m
-        tol = self.params["quaternion_drift_tolerance"]
         u = self.inputs[self._actuation_name]
         if u.ndim == 1:  # thrust T (N,): the kernel takes a column
             u = u.reshape(-1, 1)
-        torque = self.inputs["torque"]
-        sines = self._k_sines
-        wf, wg = model.force_frequency, model.torque_frequency
-        x = self._x
-        for k in range(m):
-            tk = t + k * hs
-            if model.disturbed:  # the stage times of RK4Integrator._stage_offsets
-                tm, te = tk + 0.5 * hs, tk + hs
-                sines[0, 0], sines[0, 1] = math.sin(wf * tk), math.sin(wg * tk)
-                sines[1, 0], sines[1, 1] = math.sin(wf * tm), math.sin(wg * tm)
-                sines[2, 0], sines[2, 1] = math.sin(wf * te), math.sin(wg * te)
-            xn = np.empty_like(x)
-            if self._kernels.plant_rk4(
-                x, u, torque, model.inv_mass, model.inv_inertia, model.gyro, float(model.gravity),
-                model.thrust_mode, self._k_dist, sines, hs, tol, xn,
-            ):  # fmt: skip
-                raise DivergenceError(tk + hs, self._diagnose(xn, tol))
-            x = xn
-        self._x = x
-        self._write_outputs()
+        out = self.outputs
+        return (
+            int(self.params["substeps"]), self._x, self._k_xw, self._k_xn, u, self.inputs["torque"],
+            model.inv_mass, model.inv_inertia, model.gyro, float(model.gravity), model.thrust_mode, self._k_dist,
+            self._k_sines, float(model.force_frequency), float(model.torque_frequency), model.disturbed,
+            float(self.params["quaternion_drift_tolerance"]), out["position"], out["velocity"], out["quaternion"],
+            out["angular_velocity"],
+        )  # fmt: skip
 
     def _diagnose(self, xn: np.ndarray, tol: float) -> str:
         """Name the first failing vehicle (1-based) and what went wrong; only called on failure."""

@@ -89,9 +89,11 @@ class _StagedTopic:
             raise ValueError("staged CDR topics hold 8-byte fields only (float64, int64)")
         self.channel = channel
         self.layout = lay
+        if not (lay.fields and lay.fields[0].name == "t" and lay.fields[0].offset == 0):
+            raise ValueError("a staged CDR topic starts with its time field 't'")
         self.stage = np.zeros((rows, lay.size // 8))
         self.stage_int = self.stage.view(np.int64)
-        self.times = np.zeros(rows, dtype=np.int64)
+        self.rows = rows
         self.count = 0
         self.sequence = 0
         self.time = np.zeros(1)
@@ -111,11 +113,10 @@ class _StagedTopic:
             self.spans.append((fields[k].dtype == "int64", a, b, [flat[f.name] for f in fields[k : j + 1]]))
             k = j + 1
 
-    def stage_message(self, t: float, ns: int) -> bool:
+    def stage_message(self, t: float) -> bool:
         """Pack the sources' current values as the message of time ``t``; True when the table is full."""
         k = self.count
         self.time[0] = t
-        self.times[k] = ns
         for is_int, a, b, srcs in self.spans:
             dest = (self.stage_int if is_int else self.stage)[k, a:b]
             if len(srcs) == 1:
@@ -123,13 +124,18 @@ class _StagedTopic:
             else:
                 np.concatenate(srcs, out=dest, casting="unsafe")
         self.count = k + 1
-        return self.count == len(self.times)
+        return self.count == self.rows
 
     def flush(self, writer: FastMcapWriter) -> None:
+        """Write the staged messages as one block; their log times are their ``t`` fields in whole ns.
+
+        ``np.rint`` rounds half to even exactly as ``round`` does, so the times are ``_ns(t)``.
+        """
         m = self.count
         if not m:
             return
-        writer.add_message_block(self.channel, self.times[:m], _payloads(self.stage_int[:m]), self.sequence)
+        times = np.rint(self.stage[:m, 0] * 1e9).astype(np.int64)
+        writer.add_message_block(self.channel, times, _payloads(self.stage_int[:m]), self.sequence)
         self.sequence += m
         self.count = 0
 
@@ -267,14 +273,25 @@ PALETTE = [
 ]
 
 
+#: stands for a value in a scene message template (:func:`_template`); appears in no constant part
+_HOLE = "@quadfleet-scene-hole@"
+
+
 def _stamp(t: float) -> dict:
+    """A foxglove ``Time`` of simulation time ``t`` (whole nanoseconds, as the log times)."""
     ns = _ns(t)
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
 def _entity(t: float, eid: str, frame: str = "world", **prims: list) -> dict:
+    """A foxglove ``SceneEntity`` of time ``t`` holding ``prims`` (e.g. ``spheres=[...]``), the other lists empty."""
+    return _entity_at(_stamp(t), eid, frame, **prims)
+
+
+def _entity_at(stamp: dict | str, eid: str, frame: str = "world", **prims: list) -> dict:
+    """:func:`_entity` with the time stamp given (a ``_stamp`` dict, or ``_HOLE`` in a template)."""
     ent = {
-        "timestamp": _stamp(t),
+        "timestamp": stamp,
         "frame_id": frame,
         "id": eid,
         "lifetime": ZERO_TIME,
@@ -294,16 +311,129 @@ def _entity(t: float, eid: str, frame: str = "world", **prims: list) -> dict:
 
 
 def _xyz(p) -> dict:
+    """A foxglove ``Vector3`` of the first three items of ``p`` as Python floats (orjson takes no numpy scalars)."""
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
 def _sphere(center, diameter: float, rgba) -> dict:
+    """A foxglove ``SpherePrimitive`` at ``center`` (any 3-sequence), axis-aligned."""
+    return _sphere_at(_xyz(center), diameter, rgba)
+
+
+def _sphere_at(position: dict | str, diameter: float, rgba) -> dict:
+    """:func:`_sphere` with the position given (an ``_xyz`` dict, or ``_HOLE`` in a template)."""
     r, g, b, a = rgba
     return {
-        "pose": {"position": _xyz(center), "orientation": IDENTITY_POSE["orientation"]},
+        "pose": {"position": position, "orientation": IDENTITY_POSE["orientation"]},
         "size": {"x": diameter, "y": diameter, "z": diameter},
         "color": {"r": r, "g": g, "b": b, "a": a},
     }
+
+
+def _template(obj: dict, holes: int) -> bytes:
+    """``orjson.dumps(obj)`` as a bytes ``%``-format: each ``_HOLE`` value becomes ``%b``.
+
+    ``_template(obj, n) % (b1, ..., bn)``, ``bk`` the orjson bytes of a value ``vk``, equals
+    ``orjson.dumps`` of ``obj`` with ``v1, ..., vn`` in place of the holes (in order of appearance in the
+    output). Why: orjson writes compact JSON (no whitespace, keys in insertion order), and a container's
+    bytes are its members' bytes joined by constant punctuation, so a member's bytes do not depend on
+    its neighbours and can be replaced by those of another value. A hole as the only item of a list,
+    ``[_HOLE]``, becomes ``[%b]``: filled with ``b",".join`` of the items' bytes, that is the list of
+    those items (``[]`` for none). A ``%`` of the constant text is escaped as ``%%``. This is how the scene
+    messages are built cheaply: the constant parts are serialised once, each number once per call.
+    """
+    hole = orjson.dumps(_HOLE)
+    data = orjson.dumps(obj).replace(b"%", b"%%")
+    if data.count(hole) != holes:
+        raise ValueError(f"template has {data.count(hole)} holes, expected {holes}")
+    return data.replace(hole, b"%b")
+
+
+def _quad_templates(j: int, diameter: float, trail: bool) -> tuple[bytes, bytes]:
+    """The ``/scene`` entity and ``/tf`` message templates (:func:`_template`) of follower ``j`` (0-based).
+
+    Entity holes: time stamp, sphere centre, the trail's points (only if ``trail``), label position;
+    ``/tf`` holes: time stamp, translation, rotation. The label floats 0.5 below the sphere; the trail is
+    a LINE_STRIP of the last positions.
+    """
+    r, g, b = PALETTE[j % len(PALETTE)]
+    prims: dict[str, list] = {
+        "spheres": [_sphere_at(_HOLE, diameter, (r, g, b, 1.0))],
+        "texts": [
+            {
+                "pose": {"position": _HOLE, "orientation": IDENTITY_POSE["orientation"]},
+                "billboard": True,
+                "font_size": 14.0,
+                "scale_invariant": True,
+                "color": {"r": r, "g": g, "b": b, "a": 1.0},
+                "text": f"{j + 1}",
+            }
+        ],
+    }
+    if trail:
+        prims["lines"] = [
+            {
+                "type": 0,
+                "pose": IDENTITY_POSE,
+                "thickness": 2.0,
+                "scale_invariant": True,
+                "points": [_HOLE],
+                "color": {"r": r, "g": g, "b": b, "a": 0.8},
+                "colors": [],
+                "indices": [],
+            }
+        ]
+    entity = _template(_entity_at(_HOLE, f"quad{j + 1}", **prims), 4 if trail else 3)
+    tf = {
+        "timestamp": _HOLE,
+        "parent_frame_id": "world",
+        "child_frame_id": f"quad{j + 1}",
+        "translation": _HOLE,
+        "rotation": _HOLE,
+    }
+    return entity, _template(tf, 3)
+
+
+def _obstacles_leader_template(obstacles: list[dict]) -> bytes:
+    """The obstacle entities and the leader entity, comma-joined, as one :func:`_template`.
+
+    Holes: one time stamp per obstacle, then the leader's stamp and centre. An obstacle is three
+    concentric spheres: its body, the inner and the outer avoidance radius.
+    """
+    entities = []
+    for k, ob in enumerate(obstacles, start=1):
+        c = ob["center"]
+        spheres = [
+            _sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
+            _sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
+            _sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
+        ]
+        entities.append(_template(_entity_at(_HOLE, f"obstacle{k}", spheres=spheres), 1))
+    leader = _entity_at(_HOLE, "leader", spheres=[_sphere_at(_HOLE, 0.4, (1.0, 1.0, 1.0, 0.9))])
+    entities.append(_template(leader, 2))
+    return b",".join(entities)
+
+
+def _links_template() -> bytes:
+    """The ``links`` entity (the active communication graph, a LINE_LIST) as a :func:`_template`.
+
+    Holes: time stamp, the points (two per segment).
+    """
+    line = {
+        "type": 2,
+        "pose": IDENTITY_POSE,
+        "thickness": 1.5,
+        "scale_invariant": True,
+        "points": [_HOLE],
+        "color": {"r": 0.6, "g": 0.9, "b": 1.0, "a": 0.7},
+        "colors": [],
+        "indices": [],
+    }
+    return _template(_entity_at(_HOLE, "links", lines=[line]), 2)
+
+
+#: the ``/scene`` message around its entities
+_SCENE_TEMPLATE = _template({"deletions": [], "entities": [_HOLE]}, 1)
 
 
 class RunLog:
@@ -321,6 +451,7 @@ class RunLog:
         self._signal_msgs: dict[str, _StagedTopic] = {}
         self._vehicle_msgs: dict[str, list[_StagedTopic]] = {}
         self._staged: list[_StagedTopic] = []
+        self._full = False  # some staged topic is full: written at the end of the step
         self._seq = 0
         self._event_ch = self._channel("/events", EVENT_SCHEMA)
         self._scene_ch: int | None = None
@@ -380,38 +511,54 @@ class RunLog:
         self._staged.append(topic)
         return topic
 
-    def _flush_staged(self) -> None:
+    def write_staged(self) -> None:
+        """Write every staged topic's messages (the end of a step with a full table, the end of the run)."""
         for topic in self._staged:
             topic.flush(self.writer)
+        self._full = False
 
     # --- per-step logging ---------------------------------------------------------------------------
     def log_signals(self, name: str, t: float) -> None:
-        if self._signal_msgs[name].stage_message(t, _ns(t)):
-            self._flush_staged()
+        """Stage the ``/signals/<name>`` message of time ``t`` (written by :meth:`end_step`)."""
+        if self._signal_msgs[name].stage_message(t):
+            self._full = True
 
     def log_vehicles(self, comp: Component, t: float) -> None:
-        entries = self._vehicle_msgs.get(comp.name)
-        if entries is None:
-            return
-        ns = _ns(t)
-        full = False
-        for topic in entries:
-            full = topic.stage_message(t, ns) or full
-        if full:
-            self._flush_staged()
+        """Stage the ``/vehicles/<j>/<name>`` messages of time ``t`` (written by :meth:`end_step`)."""
+        for topic in self._vehicle_msgs.get(comp.name, ()):
+            if topic.stage_message(t):
+                self._full = True
+
+    def end_step(self) -> None:
+        """After a step's messages are staged: write every staged topic when one of them is full.
+
+        Each topic stages at most one message per step, so no table overflows before this call; the
+        messages of one step are never split between blocks by where in the step a table filled up.
+        """
+        if self._full:
+            self.write_staged()
+
+    def staged_topics(self) -> list[tuple[str, str, _StagedTopic]]:
+        """(kind ``signals`` | ``vehicles``, component name, staged topic) of every per-step topic, in
+        registration order (the compiled loop stages into the same tables)."""
+        out = [("signals", name, topic) for name, topic in self._signal_msgs.items()]
+        out += [("vehicles", name, topic) for name, topics in self._vehicle_msgs.items() for topic in topics]
+        return out
 
     def event(self, t: float, kind: str, message: str) -> None:
         self._write(self._event_ch, t, orjson.dumps({"t": t, "kind": kind, "message": message}))
 
     # --- Foxglove 3D scene ----------------------------------------------------------------------------
     def setup_scene(self, obstacles: list[dict], n_vehicles: int, trail_length: int, vehicle_radius: float) -> None:
+        """Register ``/scene`` and ``/tf`` for ``n_vehicles`` followers (templates built on the first update)."""
         self._scene_ch = self._channel("/scene", SCENE_UPDATE_SCHEMA)
         self._tf_ch = self._channel("/tf", FRAME_TRANSFORM_SCHEMA)
         self._obstacles = obstacles
-        self._trails = [deque(maxlen=max(trail_length, 1)) for _ in range(n_vehicles)]
+        # each follower's last positions, as their orjson bytes (serialised once, when they join the trail)
+        self._trails: list[deque[bytes]] = [deque(maxlen=max(trail_length, 1)) for _ in range(n_vehicles)]
         self._trail_length = trail_length
         self._vehicle_diameter = max(2 * vehicle_radius, 0.3)
-        self._obstacle_templates: list[dict] | None = None
+        self._scene_templates: tuple[bytes, list[tuple[bytes, bytes]], bytes] | None = None
 
     def log_scene(
         self,
@@ -427,89 +574,55 @@ class RunLog:
         pinning * leader_link_active)``, (N, N) and (N,); its edges (and the leader links) are drawn as
         one LINE_LIST entity ``links`` (docs/faults.md). Without it the scene is unchanged, byte for byte.
 
-        The constant parts (the obstacle spheres, colours, the label pose offset) are built once; only
-        the time stamp and the vehicle states change from call to call. The bytes are those of building
-        every entity from scratch with :func:`_entity` / :func:`_sphere` / :func:`_xyz`.
+        The messages are filled-in templates (:func:`_template`): the constant parts are serialised
+        once, each number once per call, and a trail point once when it joins the trail. The bytes are
+        those of ``orjson.dumps`` of every entity built from scratch with :func:`_entity` /
+        :func:`_sphere` / :func:`_xyz` (tests/test_scene_bytes.py keeps that construction as the oracle).
         """
         assert self._scene_ch is not None and self._tf_ch is not None
-        stamp = _stamp(t)
-        entities = [dict(template, timestamp=stamp) for template in self._obstacle_entities()]
-        entities.append(_entity(t, "leader", spheres=[_sphere(leader, 0.4, (1.0, 1.0, 1.0, 0.9))]))
-        pos = positions.tolist()
-        quat = quaternions.tolist()
-        for j, (p, q) in enumerate(zip(pos, quat)):
-            r, g, b = PALETTE[j % len(PALETTE)]
-            xyz = {"x": p[0], "y": p[1], "z": p[2]}
-            self._trails[j].append(xyz)
-            prims: dict[str, list] = {
-                "spheres": [_sphere(p, self._vehicle_diameter, (r, g, b, 1.0))],
-                "texts": [
-                    {
-                        "pose": {
-                            # p + [0, 0, -0.5] as numpy adds it (0.0 + -0.0 is 0.0)
-                            "position": {"x": p[0] + 0.0, "y": p[1] + 0.0, "z": p[2] + -0.5},
-                            "orientation": IDENTITY_POSE["orientation"],
-                        },
-                        "billboard": True,
-                        "font_size": 14.0,
-                        "scale_invariant": True,
-                        "color": {"r": r, "g": g, "b": b, "a": 1.0},
-                        "text": f"{j + 1}",
-                    }
-                ],
-            }
-            if self._trail_length > 1:
-                prims["lines"] = [
-                    {
-                        "type": 0,
-                        "pose": IDENTITY_POSE,
-                        "thickness": 2.0,
-                        "scale_invariant": True,
-                        "points": list(self._trails[j]),
-                        "color": {"r": r, "g": g, "b": b, "a": 0.8},
-                        "colors": [],
-                        "indices": [],
-                    }
-                ]
-            entities.append(_entity(t, f"quad{j + 1}", **prims))
+        head, quads, links_template = self._scene_parts()
+        dumps = orjson.dumps
+        stamp = dumps(_stamp(t))
+        leader_at = dumps(_xyz(leader))
+        entities = [head % ((stamp,) * len(self._obstacles) + (stamp, leader_at))]
+        trail = self._trail_length > 1
+        # float64 rows tolist() to Python floats, so _xyz(p) is the point itself
+        point_is_centre = positions.dtype == np.float64
+        centres = []
+        for j, (p, q) in enumerate(zip(positions.tolist(), quaternions.tolist())):
+            point = dumps({"x": p[0], "y": p[1], "z": p[2]})
+            self._trails[j].append(point)
+            centre = point if point_is_centre else dumps(_xyz(p))
+            centres.append(centre)
+            # p + [0, 0, -0.5] as numpy adds it (0.0 + -0.0 is 0.0)
+            label = dumps({"x": p[0] + 0.0, "y": p[1] + 0.0, "z": p[2] + -0.5})
+            entity, tf = quads[j]
+            holes = (stamp, centre, b",".join(self._trails[j]), label) if trail else (stamp, centre, label)
+            entities.append(entity % holes)
             # R(Q) maps world to body; the body-to-world rotation R(Q)^T is the Hamilton quaternion (q, eta).
-            tf = {
-                "timestamp": stamp,
-                "parent_frame_id": "world",
-                "child_frame_id": f"quad{j + 1}",
-                "translation": xyz,
-                "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
-            }
-            self._write(self._tf_ch, t, orjson.dumps(tf))
+            rotation = dumps({"x": q[0], "y": q[1], "z": q[2], "w": q[3]})
+            self._write(self._tf_ch, t, tf % (stamp, point, rotation))
         if links is not None:
-            entities.append(_links_entity(t, pos, leader, *links))
-        self._write(self._scene_ch, t, orjson.dumps({"deletions": [], "entities": entities}))
+            entities.append(links_template % (stamp, _link_points(centres, leader_at, *links)))
+        self._write(self._scene_ch, t, _SCENE_TEMPLATE % b",".join(entities))
 
-    def _obstacle_entities(self) -> list[dict]:
-        """The obstacle entities without time stamps (built on first use; obstacles do not move)."""
-        if self._obstacle_templates is None:
-            self._obstacle_templates = []
-            for k, ob in enumerate(self._obstacles, start=1):
-                c = ob["center"]
-                self._obstacle_templates.append(
-                    _entity(
-                        0.0,
-                        f"obstacle{k}",
-                        spheres=[
-                            _sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
-                            _sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
-                            _sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
-                        ],
-                    )
-                )
-        return self._obstacle_templates
+    def _scene_parts(self) -> tuple[bytes, list[tuple[bytes, bytes]], bytes]:
+        """The scene's templates: obstacles and leader, each follower's entity and ``/tf``, the links.
+
+        Built on first use (the obstacles do not move; the followers' colours, labels and sizes are fixed).
+        """
+        if self._scene_templates is None:
+            trail = self._trail_length > 1
+            quads = [_quad_templates(j, self._vehicle_diameter, trail) for j in range(len(self._trails))]
+            self._scene_templates = (_obstacles_leader_template(self._obstacles), quads, _links_template())
+        return self._scene_templates
 
     # --- closing ------------------------------------------------------------------------------------
     def finish(self, status: str, reason: str, t_end: float, extra: dict[str, str] | None = None) -> None:
         """Write the final ``run`` metadata and the MCAP footer; safe to call once."""
         if self.finished:
             return
-        self._flush_staged()
+        self.write_staged()
         meta = {"status": status, "reason": reason, "t_end": repr(float(t_end))}
         meta.update(extra or {})
         self.writer.add_metadata("run", meta)
@@ -518,24 +631,18 @@ class RunLog:
         self.finished = True
 
 
-def _links_entity(t: float, pos: list, leader: np.ndarray, active: np.ndarray, leader_active: np.ndarray) -> dict:
-    """The active communication graph as a LINE_LIST (type 2): one segment per active undirected edge
-    (i < j, either direction active) and per active leader link (leader to follower)."""
-    xyz = lambda p: {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
-    up = (np.asarray(active) > 0.0) | (np.asarray(active).T > 0.0)
-    points = []
-    for i, j in zip(*np.nonzero(np.triu(up, 1))):
-        points += [xyz(pos[i]), xyz(pos[j])]
-    for j in np.flatnonzero(np.asarray(leader_active) > 0.0):
-        points += [xyz(leader), xyz(pos[j])]
-    line = {
-        "type": 2,
-        "pose": IDENTITY_POSE,
-        "thickness": 1.5,
-        "scale_invariant": True,
-        "points": points,
-        "color": {"r": 0.6, "g": 0.9, "b": 1.0, "a": 0.7},
-        "colors": [],
-        "indices": [],
-    }
-    return _entity(t, "links", lines=[line])
+def _link_points(centres: list[bytes], leader_at: bytes, active: np.ndarray, leader_active: np.ndarray) -> bytes:
+    """The points of the active communication graph's LINE_LIST (type 2), comma-joined orjson bytes.
+
+    One segment per active undirected edge (i < j, either direction active), then one per active leader
+    link (leader to follower); ``centres`` and ``leader_at`` are the orjson bytes of the followers' and
+    the leader's positions as :func:`_xyz` gives them.
+    """
+    up = np.asarray(active) > 0.0
+    rows, cols = np.nonzero(np.triu(up | up.T, 1))
+    points: list[bytes] = []
+    for i, j in zip(rows.tolist(), cols.tolist()):
+        points += (centres[i], centres[j])
+    for j in np.flatnonzero(np.asarray(leader_active) > 0.0).tolist():
+        points += (leader_at, centres[j])
+    return b",".join(points)

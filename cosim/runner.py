@@ -20,6 +20,7 @@ import numpy as np
 
 import quadfleet
 from quadfleet.components import jit
+from quadfleet.cosim import compiled_loop
 from quadfleet.cosim.builder import build_system, internals, resolved_scenario
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.mcap_log import RunLog
@@ -263,6 +264,7 @@ def run_scenario(
 ) -> RunResult:
     """Run a validated scenario and write its MCAP log to ``output``."""
     out = check_output_path(Path(output))
+    compiled_loop.loop_mode()  # a bad QUADFLEET_STEP_LOOP fails before anything is written
     system = build_system(sc)
     master = Master(system)
     n_steps = step_count(float(sc["duration"]), system.step)
@@ -287,6 +289,7 @@ def run_scenario(
 
     log = RunLog(out, scenario_toml, software_versions())
     status, reason, code = "completed", "reached the end of the scenario", EXIT_OK
+    extra: dict[str, str] = {}
     failed_at: float | None = None
     wall0 = time.perf_counter()
     # divergence is detected explicitly (plant health check, safety monitor): numpy's overflow and
@@ -313,6 +316,7 @@ def run_scenario(
         for name in logged:
             if not sample_at_start[name]:
                 log.log_signals(name, 0.0)
+        log.end_step()
         net = comps.get("links")  # the link-failure model, if any: draw the active graph in the scene
 
         def active_links() -> tuple[np.ndarray, np.ndarray] | None:
@@ -342,6 +346,7 @@ def run_scenario(
                     log.log_signals(name, label)
                 if idx % vehicle_every == 0 and name in ("outer", "inner"):
                     log.log_vehicles(comps[name], label)
+            log.end_step()
             t = k * h
             monitor.check(t, plant.outputs["position"])
             if k % scene_every == 0:
@@ -355,7 +360,16 @@ def run_scenario(
             if progress is not None and (k % progress_every == 0 or k == n_steps):
                 progress(k, n_steps)
 
-        done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
+        loop, step_loop = compiled_loop.prepare(system, master, log, monitor, log_every, vehicle_every)
+        extra["step_loop"] = step_loop
+
+        def scene_at(t: float) -> None:
+            log.log_scene(t, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"])
+
+        if loop is not None:
+            done = loop.run(n_steps, scene_every, scene_at, progress, progress_every, lambda: stop.signum is not None)
+        else:
+            done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
         if stop.signum is not None:
             status = "interrupted"
             reason = f"stopped by {signal.Signals(stop.signum).name} at t = {master.time:.6f} s"
@@ -381,7 +395,7 @@ def run_scenario(
     # the event at the time the failure names (a divergence inside a step: after t_end, the last
     # completed time); the metadata keep both, so `analyze` words it as the run summary does
     log.event(t_end if failed_at is None else max(t_end, failed_at), kind, reason)
-    extra = {"steps": str(master.k)}
+    extra["steps"] = str(master.k)
     if failed_at is not None:
         extra["failed_at"] = repr(failed_at)
     log.finish(status, reason, t_end, extra)

@@ -501,12 +501,12 @@ def test_log_messages_equal_plainly_built_messages(tmp_path) -> None:
         for name in ("outer", "inner"):
             blocks.clear()
             log.log_vehicles(comps[name], t)
-            log._flush_staged()
+            log.write_staged()
             got = [bytes(row) for _ch, _times, payloads, _seq in blocks for row in payloads]
             assert got == _reference_vehicle_messages(comps[name], internals(comps[name], name), t), (k, name)
         blocks.clear()
         log.log_signals("outer", t)
-        log._flush_staged()
+        log.write_staged()
         outs = [comps["outer"].outputs[v.name] for v in comps["outer"].variables if v.causality == "output"]
         ((_ch, times, payloads, seq),) = blocks
         assert [bytes(row) for row in payloads] == [_cdr_payload(t, outs)]

@@ -1,0 +1,267 @@
+"""The compiled time loop in the runner's place: when a run may take it, and running it.
+
+``QUADFLEET_STEP_LOOP`` (read per run): ``auto`` (default) takes the compiled loop
+(:func:`quadfleet.components.jit_loop.run_block`) when the system is one it covers and the master
+otherwise; ``master`` always the master; ``compiled`` the compiled loop or a ScenarioError naming why
+not. The log's final ``run`` metadata say which loop ran (key ``step_loop``: ``compiled`` or
+``master: <reason>``).
+
+Covered: the four native components of the AFTNTSC system (outer, inner, plant, leader) on the numba
+kernels of the package itself, Gauss-Seidel with every rate 1 (any order), actuation "force", every
+link up with no link-failure model, no sensor or actuator faults, no hold, no Verlet lists (fewer than
+``SPARSE_MIN_AGENTS`` followers), and a leader whose libm sines are numpy's. Everything else runs on
+the master, unchanged. Both give the same log bit for bit (tests/test_compiled_loop.py): the loop
+calls the same kernels on the same buffers with the arguments the components give, and stages the
+log rows into the runner's own staging tables.
+
+What stays in Python, between calls of ``run_block``: writing the staged tables when one is full, the
+exact safety test when the movement bound cannot exclude a crash (``SafetyMonitor.check``), the 3D
+scene (every ``scene_every`` steps), progress, and the SIGINT/SIGTERM check (once per call: at most
+``scene_every`` steps late, ~1 ms of wall time).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from types import ModuleType
+
+import numpy as np
+
+from quadfleet.components import jit
+from quadfleet.errors import DivergenceError, ScenarioError
+
+ENV = "QUADFLEET_STEP_LOOP"
+MODES = ("auto", "master", "compiled")
+ROLES = ("outer", "inner", "plant", "leader")
+
+
+def loop_mode() -> str:
+    """The ``QUADFLEET_STEP_LOOP`` setting (``auto`` when unset); a ScenarioError for anything else."""
+    mode = os.environ.get(ENV, "").strip().lower() or "auto"
+    if mode not in MODES:
+        raise ScenarioError(ENV, mode, "expected auto (or unset), master or compiled")
+    return mode
+
+
+def _address(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]
+
+
+def _words(a: np.ndarray) -> np.ndarray:
+    """A flat float64 view of a C-contiguous 8-byte array (int64 values as their bit patterns)."""
+    return a.reshape(-1).view(np.float64)
+
+
+class CompiledLoop:
+    """The ``run_block`` arguments of one prepared run, and the Python work between calls."""
+
+    def __init__(self, system, master, log, monitor, log_every: int, vehicle_every: int, loop_module: ModuleType):
+        self.master = master
+        self.log = log
+        self.monitor = monitor
+        self.block = loop_module.run_block
+        self.flags = (loop_module.FULL, loop_module.MONITOR, loop_module.PLANT_FAILED)
+        comps = system.components
+        self.comps = comps
+        self.plant = comps["plant"]
+        self.h = float(system.step)
+        h = self.h
+        codes = {"outer": loop_module.OUTER, "inner": loop_module.INNER, "plant": loop_module.PLANT,
+                 "leader": loop_module.LEADER}  # fmt: skip
+        self.order = np.array([codes[n] for n in system.order], dtype=np.int64)
+        # the master's copy plans, by role code
+        dst, src, ptr = [], [], [0] * 5
+        for code, name in sorted((codes[n], n) for n in ROLES):
+            for d, s, _same in master.transfers[name]:
+                dst.append(d.reshape(-1))
+                src.append(s.reshape(-1))
+            ptr[code + 1] = len(dst)
+        self.copy = (tuple(dst), tuple(src), np.array(ptr, dtype=np.int64))
+        # the components' kernel arguments on their own state arrays (replaced once here, then in place)
+        outer, inner, leader = comps["outer"], comps["inner"], comps["leader"]
+        outer.y, outer.n_gain, outer.sigma, outer.f_bar = (
+            np.array(v, dtype=float) for v in (outer.y, outer.n_gain, outer.sigma, outer.f_bar)
+        )
+        self.outer_args = outer.compiled_step_args(h, outer.y, outer.n_gain, outer.sigma, outer.f_bar)
+        inner._a, inner._s, inner._b, inner._gbar = (
+            np.array(v, dtype=float) for v in (inner._a, inner._s, inner._b, inner._gbar)
+        )
+        self.inner_args = inner.compiled_step_args(h, inner._a, inner._s, inner._b, inner._gbar)
+        self.plant_args = self.plant.compiled_step_args()
+        lo = leader.outputs
+        consts = np.array(leader._constants, dtype=float)
+        self.leader_args = (consts, lo["leader_position"], lo["leader_velocity"], lo["leader_acceleration"])
+        self.inner_branch = inner.outputs["branch"]
+        # the log's staging tables and where each of their columns comes from
+        blocks = [a for n in ROLES for a in comps[n].outputs.values()]
+        self.blocks = tuple(_words(a) for a in blocks)
+        self.topics = [topic for _kind, _name, topic in log.staged_topics()]
+        g_block, g_word, g_ptr, every, end = [], [], [0], [], []
+        for kind, name, topic in log.staged_topics():
+            for _is_int, _a, _b, srcs in topic.spans:
+                for s in srcs:
+                    if s is topic.time:
+                        g_block.append(-1)
+                        g_word.append(0)
+                        continue
+                    bi = next(i for i, a in enumerate(blocks) if np.shares_memory(a, s))
+                    offset = (_address(s) - _address(blocks[bi])) // 8
+                    g_block.extend([bi] * s.size)
+                    g_word.extend(range(offset, offset + s.size))
+            g_ptr.append(len(g_block))
+            if g_ptr[-1] - g_ptr[-2] != topic.stage.shape[1]:
+                raise ValueError(f"staged topic of '{name}' has {topic.stage.shape[1]} words, mapped {len(g_block)}")
+            every.append(log_every if kind == "signals" else vehicle_every)
+            end.append(getattr(comps[name], "OUTPUTS_AT", "start") == "end")
+        self.stages = tuple(topic.stage for topic in self.topics)
+        self.counts = np.zeros(len(self.topics), dtype=np.int64)
+        ints = (np.array(a, dtype=np.int64) for a in (g_block, g_word, g_ptr, every))
+        self.gather = (*ints, np.array(end, dtype=bool))
+        self.margins = np.zeros(2)
+
+    def run(
+        self,
+        n_steps: int,
+        scene_every: int,
+        log_scene: Callable[[float], None],
+        progress: Callable[[int, int], None] | None,
+        progress_every: int,
+        should_stop: Callable[[], bool],
+    ) -> int:
+        """Run ``n_steps`` steps as the master and the runner's ``after_step`` would; return the steps done."""
+        from quadfleet.cosim.runner import MONITOR_SLACK, MONITOR_TINY
+
+        master, monitor, log = self.master, self.monitor, self.log
+        full, check, plant_failed = self.flags
+        h, t0 = self.h, master.t0
+        p = self.plant.outputs["position"]
+        k = master.k
+        while k < n_steps:
+            if should_stop():
+                break
+            stop = min(n_steps, (k // scene_every + 1) * scene_every)
+            if progress is not None:
+                stop = min(stop, (k // progress_every + 1) * progress_every)
+            for i, topic in enumerate(self.topics):
+                self.counts[i] = topic.count
+            self.margins[0], self.margins[1] = monitor.obstacle_margin, monitor.pair_margin
+            k_new, flags, substep = self.block(
+                k, stop, t0, h, self.order, *self.copy, self.outer_args, self.inner_args, self.inner_branch,
+                self.plant_args, self.leader_args, p, monitor._ref, self.margins, monitor._sum_bound,
+                MONITOR_SLACK, MONITOR_TINY, self.stages, self.counts, *self.gather, self.blocks,
+            )  # fmt: skip
+            for i, topic in enumerate(self.topics):
+                topic.count = int(self.counts[i])
+            if flags & plant_failed:
+                self._stepped_until(k_new, before_plant=True)
+                plant = self.plant
+                hs = h / plant.params["substeps"]
+                t = t0 + k_new * h
+                tol = plant.params["quaternion_drift_tolerance"]
+                raise DivergenceError(t + substep * hs + hs, plant._diagnose(plant._k_xn, tol))
+            k = k_new
+            self._stepped_until(k)
+            if flags & full:
+                log.write_staged()
+            if flags & check:
+                monitor.check(k * h, p)
+            if k % scene_every == 0:
+                log_scene(k * h)
+            if progress is not None and (k % progress_every == 0 or k == n_steps):
+                progress(k, n_steps)
+        return k
+
+    def _stepped_until(self, k: int, before_plant: bool = False) -> None:
+        """The master's and the components' clocks as after steps ``< k``; ``before_plant``: and the
+        components ordered before the plant in step ``k``, in which the plant failed."""
+        master, h = self.master, self.h
+        master.k = k
+        for name in master.order:
+            last = k - 1
+            if before_plant:
+                if name == "plant":
+                    break
+                last = k
+            if last >= 0:
+                t = master.t0 + last * h
+                master.last_step[name] = (t, h)
+                self.comps[name].time = t + h
+
+
+def prepare(system, master, log, monitor, log_every: int, vehicle_every: int) -> tuple[CompiledLoop | None, str]:
+    """(the loop, ``"compiled"``) when this run may take it, else (None, ``"master: <reason>"``).
+
+    Call after ``master.initialize`` and the first log rows. A ScenarioError when
+    ``QUADFLEET_STEP_LOOP=compiled`` and the run is not covered.
+    """
+    mode = loop_mode()
+    reason = "QUADFLEET_STEP_LOOP=master" if mode == "master" else _not_covered(system, master, monitor)
+    module = None
+    if reason is None:
+        try:
+            from quadfleet.components import jit_loop as module
+        except Exception as exc:  # noqa: BLE001 - numba unable to compile or cache
+            reason = f"the compiled loop cannot be loaded ({type(exc).__name__}: {exc})"
+    if reason is not None:
+        if mode == "compiled":
+            raise ScenarioError(ENV, mode, f"this run cannot take the compiled loop: {reason}")
+        return None, f"master: {reason}"
+    return CompiledLoop(system, master, log, monitor, log_every, vehicle_every, module), "compiled"
+
+
+def _not_covered(system, master, monitor) -> str | None:
+    """Why the compiled loop does not cover this system (None: it does)."""
+    from quadfleet.components.inner_aftntsc import InnerAftntsc
+    from quadfleet.components.leader import LeaderReference
+    from quadfleet.components.outer_aftntsc import OuterAftntsc
+    from quadfleet.components.outer_common import SPARSE_MIN_AGENTS
+    from quadfleet.components.plant import QuadrotorPlant
+
+    if not all(hasattr(monitor, a) for a in ("obstacle_margin", "pair_margin", "_ref", "_sum_bound")):
+        return f"safety monitor {type(monitor).__name__} without SafetyMonitor's movement bound"
+    kernels = jit.kernels()
+    if kernels is None:
+        return "numpy step path"
+    if kernels.__name__ != "quadfleet.components.jit_kernels":
+        return "kernels loaded from an FMU's copy"
+    comps = system.components
+    if sorted(comps) != sorted(ROLES):
+        return f"components {sorted(set(comps) - set(ROLES))} beyond outer, inner, plant, leader"
+    classes = {"outer": OuterAftntsc, "inner": InnerAftntsc, "plant": QuadrotorPlant, "leader": LeaderReference}
+    for role, cls in classes.items():
+        if type(comps[role]) is not cls:
+            return f"{role} is {type(comps[role]).__name__}, not the native {cls.__name__}"
+    if system.scheme != "gauss-seidel":
+        return f"scheme {system.scheme}"
+    if any(master.rates[n] != 1 for n in ROLES):
+        return "multi-rate schedule"
+    outer, inner, plant, leader = (comps[n] for n in ROLES)
+    h = float(system.step)
+    if outer._kernels is None or inner._kernels is None or plant._kernels is None:
+        return "a component on the numpy path"
+    if outer._command.shaper is not None:
+        return "actuation thrust (the command shaper runs on numpy)"
+    if outer._hold is not None:
+        return "on_link_failure = hold"
+    s = outer._setup
+    if s.n >= SPARSE_MIN_AGENTS or outer._k_lists is not None:
+        return f"{s.n} followers (neighbour lists)"
+    if not s.links_nominal or s.isolated is not None:
+        return "a link is down"
+    for port in ("link_active", "leader_link_active"):
+        arr = outer.inputs[port]
+        if any(np.shares_memory(d, arr) for d, _s, _same in master.transfers["outer"]) or not np.all(arr == 1.0):
+            return f"outer input {port} is connected"
+    if not h <= outer.params["tau"] or not 0.0 < h < inner._h_max:
+        return "step outside the controllers' limits (the master reports it)"
+    if not leader._libm:
+        return "libm sin/cos differ from numpy's on this platform"
+    for name in ROLES:
+        for d, src, same in master.transfers[name]:
+            if not same or d.dtype != np.float64 or not (d.flags.c_contiguous and src.flags.c_contiguous):
+                return f"a connection into {name} is not a contiguous float64 copy"
+        for v, a in comps[name].outputs.items():
+            if a.dtype.itemsize != 8 or not a.flags.c_contiguous:
+                return f"output {name}.{v} is not a contiguous 8-byte array"
+    return None

@@ -1,0 +1,103 @@
+"""The compiled time loop (cosim/compiled_loop.py, components/jit_loop.py) writes the master's log.
+
+Every message of a run through the compiled loop (topic, log time, sequence, payload bytes, in file
+order) equals the master path's, and the runs end the same way; only the ``step_loop`` entry of the
+final metadata differs. Runs that the loop does not cover take the master and say why.
+"""
+
+from __future__ import annotations
+
+import pytest
+from mcap.reader import make_reader
+
+from quadfleet.cosim.runner import run_scenario
+from quadfleet.errors import ScenarioError
+from quadfleet.scenarios.loader import load_scenario
+
+pytest.importorskip("numba")
+
+
+def _messages(path) -> tuple[list[tuple], dict[str, dict[str, str]]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        msgs = [
+            (ch.topic, m.log_time, m.sequence, bytes(m.data))
+            for _s, ch, m in reader.iter_messages(log_time_order=False)
+        ]
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    return msgs, meta
+
+
+def _both(tmp_path, monkeypatch, overrides: list[str]):
+    """(master result, compiled result, master log, compiled log, progress calls of each)."""
+    out = []
+    for mode in ("master", "compiled"):
+        monkeypatch.setenv("QUADFLEET_STEP_LOOP", mode)
+        calls: list[tuple[int, int]] = []
+        sc = load_scenario("paper-sim1", overrides)
+        res = run_scenario(sc, tmp_path / f"{mode}.mcap", progress=lambda k, n, calls=calls: calls.append((k, n)),
+                           handle_signals=False)  # fmt: skip
+        out.append((res, _messages(tmp_path / f"{mode}.mcap"), calls))
+    return out
+
+
+def _assert_same(runs) -> None:
+    (res_m, (msgs_m, meta_m), calls_m), (res_c, (msgs_c, meta_c), calls_c) = runs
+    assert (res_c.status, res_c.reason, res_c.steps, res_c.t_end, res_c.failed_at) == (
+        res_m.status, res_m.reason, res_m.steps, res_m.t_end, res_m.failed_at,
+    )  # fmt: skip
+    assert len(msgs_c) == len(msgs_m)
+    assert msgs_c == msgs_m
+    assert calls_c == calls_m
+    assert meta_m["run"].pop("step_loop") == "master: QUADFLEET_STEP_LOOP=master"
+    assert meta_c["run"].pop("step_loop") == "compiled"
+    assert meta_c == meta_m
+
+
+def test_paper_sim1_log_is_the_masters_bit_for_bit(tmp_path, monkeypatch):
+    """1.2 s: the repulsion band of followers 1 and 6, five staging-table flushes, 24 scene updates."""
+    runs = _both(tmp_path, monkeypatch, ["duration=1.2"])
+    _assert_same(runs)
+    topics = {m[0] for m in runs[1][1][0]}
+    assert {"/signals/outer", "/signals/plant", "/vehicles/3/inner", "/scene", "/tf"} <= topics
+
+
+def test_other_order_and_log_cadences(tmp_path, monkeypatch):
+    """Gauss-Seidel in another order, signals every 3rd and vehicles every 7th step, scenes at 30 Hz."""
+    overrides = ["duration=0.8", 'timing.order=["leader", "plant", "inner", "outer"]', "log.every=3",
+                 "log.vehicle_every=7", "log.scene_rate=30"]  # fmt: skip
+    _assert_same(_both(tmp_path, monkeypatch, overrides))
+
+
+def test_a_collision_stops_both_at_the_same_step(tmp_path, monkeypatch):
+    runs = _both(tmp_path, monkeypatch, ["duration=0.5", "safety.vehicle_radius=1.1435"])
+    _assert_same(runs)
+    assert runs[1][0].status == "diverged" and "followers 1 and 6 collided" in runs[1][0].reason
+
+
+def test_a_plant_health_failure_stops_both_at_the_same_time(tmp_path, monkeypatch):
+    runs = _both(tmp_path, monkeypatch, ["duration=0.5", "safety.quaternion_drift_tolerance=1e-15"])
+    _assert_same(runs)
+    res = runs[1][0]
+    assert res.status == "diverged" and "quaternion norm" in res.reason and res.failed_at is not None
+
+
+def test_uncovered_runs_take_the_master_and_say_why(tmp_path, monkeypatch):
+    monkeypatch.setenv("QUADFLEET_STEP_LOOP", "auto")
+    sc = load_scenario("paper-sim1", ["duration=0.01", 'timing.scheme="jacobi"'])
+    run_scenario(sc, tmp_path / "j.mcap", handle_signals=False)
+    assert _messages(tmp_path / "j.mcap")[1]["run"]["step_loop"] == "master: scheme jacobi"
+    monkeypatch.setenv("QUADFLEET_STEP_LOOP", "compiled")
+    with pytest.raises(ScenarioError, match="cannot take the compiled loop: scheme jacobi"):
+        run_scenario(sc, tmp_path / "j2.mcap", handle_signals=False)
+    monkeypatch.setenv("QUADFLEET_NUMBA", "0")
+    sc = load_scenario("paper-sim1", ["duration=0.01"])
+    with pytest.raises(ScenarioError, match="numpy step path"):
+        run_scenario(sc, tmp_path / "n.mcap", handle_signals=False)
+
+
+def test_a_bad_setting_names_the_variable(tmp_path, monkeypatch):
+    monkeypatch.setenv("QUADFLEET_STEP_LOOP", "fast")
+    sc = load_scenario("paper-sim1", ["duration=0.01"])
+    with pytest.raises(ScenarioError, match="QUADFLEET_STEP_LOOP"):
+        run_scenario(sc, tmp_path / "x.mcap", handle_signals=False)
