@@ -36,7 +36,6 @@ contract), is in :mod:`quadfleet.components.inner_common` (re-exported here).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from quadfleet.components import quaternion, safety_filter
 
@@ -148,6 +147,8 @@ def desired_quaternion(U: np.ndarray, Q_prev: np.ndarray | None = None) -> np.nd
 def filter_transition(omega: float, zeta: float, h: float) -> np.ndarray:
     """Exact 2x2 transition ``expm(A h)``, ``A = [[0, 1], [-w^2, -2 zeta w]]``, of the command filter."""
     A = np.array([[0.0, 1.0], [-omega * omega, -2.0 * zeta * omega]])
+    import scipy.linalg  # imported on first use: only actuation "thrust" needs it (start-up)
+
     return scipy.linalg.expm(A * h)
 
 

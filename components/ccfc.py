@@ -19,14 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadfleet.components.inner_common import (
-    attitude_tracking_terms,
-    inner_parameter_specs,
-    inner_variables,
-    rigid_body_torque,
-    validate_inertia,
-)
-from quadfleet.components.interface import Component, ParameterSpec, Variable
+from quadfleet.components.inner_common import AttitudeTrackingLoop, inner_parameter_specs
+from quadfleet.components.interface import ParameterSpec
 from quadfleet.components.outer_common import ConsensusOuterLoop, outer_parameter_specs
 
 
@@ -59,8 +53,12 @@ class OuterCcfc(ConsensusOuterLoop):
     def error_acceleration(self, e_p: np.ndarray, e_v: np.ndarray) -> np.ndarray:
         return ccfc_error_acceleration(e_p, e_v, self.params["gamma0"], self.params["gamma1"])
 
+    def kernel_law(self) -> tuple[str, list[float]]:
+        """:func:`ccfc_error_acceleration` for ``jit_kernels.consensus_outer_step``: [-gamma0, gamma1]."""
+        return "ccfc", [-self.params["gamma0"], self.params["gamma1"]]
 
-class InnerPd(Component):
+
+class InnerPd(AttitudeTrackingLoop):
     """Quaternion PD attitude loop of the CCFC baseline (spec §5.1) with desired-rate feed-forward.
 
     Parameters: ``n_agents``, ``inertia`` (N, 3), ``k_q = 128`` (1/s^2), ``k_omega = 14.4`` (1/s)
@@ -68,31 +66,14 @@ class InnerPd(Component):
     Outputs: ``torque`` (N m), ``attitude_error`` (Q~), ``branch`` (always 0).
     """
 
-    KIND = "inner"
     PARAMETERS = inner_parameter_specs() + (
         ParameterSpec("k_q", 128.0, "1/s2", "attitude gain", minimum=0.0, exclusive_minimum=True),
         ParameterSpec("k_omega", 14.4, "1/s", "rate gain", minimum=0.0, exclusive_minimum=True),
     )
-    STATE = ()
 
-    def _validate_parameters(self) -> None:
-        validate_inertia(self.name, self.params)
+    def attitude_acceleration(self, q_err: np.ndarray, w_err: np.ndarray) -> np.ndarray:
+        return pd_attitude_acceleration(q_err, w_err, self.params["k_q"], self.params["k_omega"])
 
-    def _declare(self) -> list[Variable]:
-        return inner_variables(self.params["n_agents"])
-
-    def _control(self) -> None:
-        i = self.inputs
-        w = i["angular_velocity"]
-        Qe, we, ff = attitude_tracking_terms(
-            i["attitude_desired"], i["quaternion"], w, i["rate_desired"], i["rate_desired_dot"]
-        )
-        acc = pd_attitude_acceleration(Qe[:, :3], we, self.params["k_q"], self.params["k_omega"]) + ff
-        self.outputs["torque"][...] = rigid_body_torque(self.params["inertia"], w, acc)
-        self.outputs["attitude_error"][...] = Qe
-
-    def _initialize(self, t0: float) -> None:
-        self._control()
-
-    def _step(self, t: float, h: float) -> None:
-        self._control()
+    def kernel_law(self) -> tuple[str, list[float]]:
+        """:func:`pd_attitude_acceleration` for ``jit_kernels.tracking_inner_step``: [-k_q, k_omega]."""
+        return "pd", [-self.params["k_q"], self.params["k_omega"]]

@@ -21,14 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadfleet.components.inner_common import (
-    attitude_tracking_terms,
-    inner_parameter_specs,
-    inner_variables,
-    rigid_body_torque,
-    validate_inertia,
-)
-from quadfleet.components.interface import Component, ParameterSpec, Variable, var
+from quadfleet.components.inner_common import AttitudeTrackingLoop, inner_parameter_specs
+from quadfleet.components.interface import ParameterSpec, Variable, var
 from quadfleet.components.outer_common import ConsensusOuterLoop, outer_parameter_specs
 from quadfleet.errors import ScenarioError
 
@@ -94,8 +88,14 @@ class OuterFtc(ConsensusOuterLoop):
         self.outputs["sliding"][...] = surf
         return ntsm_error_acceleration(surf, e_v, par["beta_f"], par["gamma_f"], par["k_f"])
 
+    def kernel_law(self) -> tuple[str, list[float]]:
+        """:func:`ntsm_surface` and :func:`ntsm_error_acceleration` for ``jit_kernels.consensus_outer_step``:
+        [beta_f, gamma_f, -(beta_f / gamma_f), 2 - gamma_f, K_f], the constants as the numpy functions form them."""
+        beta, gamma = self.params["beta_f"], self.params["gamma_f"]
+        return "ftc", [beta, gamma, -(beta / gamma), 2.0 - gamma, self.params["k_f"]]
 
-class InnerFtc(Component):
+
+class InnerFtc(AttitudeTrackingLoop):
     """Homogeneous finite-time attitude loop of the FTC baseline (spec §5.2).
 
     Parameters: ``n_agents``, ``inertia`` (N, 3), ``k_qf = 128``, ``k_omegaf = 14.4``, ``alpha2 = 0.6``
@@ -103,34 +103,23 @@ class InnerFtc(Component):
     ``branch`` (always 0).
     """
 
-    KIND = "inner"
     PARAMETERS = inner_parameter_specs() + (
         ParameterSpec("k_qf", 128.0, "1/s2", "attitude gain", minimum=0.0, exclusive_minimum=True),
         ParameterSpec("k_omegaf", 14.4, "1/s", "rate gain", minimum=0.0, exclusive_minimum=True),
         ParameterSpec("alpha2", 0.6, "1", "rate exponent, 0 < alpha2 < 1", minimum=0.0, exclusive_minimum=True),
     )
-    STATE = ()
 
     def _validate_parameters(self) -> None:
-        validate_inertia(self.name, self.params)
+        super()._validate_parameters()
         if self.params["alpha2"] >= 1.0:
             raise ScenarioError(f"{self.name}.alpha2", self.params["alpha2"], "must be < 1 (0 < alpha2 < 1)")
 
-    def _declare(self) -> list[Variable]:
-        return inner_variables(self.params["n_agents"])
+    def attitude_acceleration(self, q_err: np.ndarray, w_err: np.ndarray) -> np.ndarray:
+        par = self.params
+        return homogeneous_attitude_acceleration(q_err, w_err, par["k_qf"], par["k_omegaf"], par["alpha2"])
 
-    def _control(self) -> None:
-        i, par = self.inputs, self.params
-        w = i["angular_velocity"]
-        Qe, we, ff = attitude_tracking_terms(
-            i["attitude_desired"], i["quaternion"], w, i["rate_desired"], i["rate_desired_dot"]
-        )
-        acc = homogeneous_attitude_acceleration(Qe[:, :3], we, par["k_qf"], par["k_omegaf"], par["alpha2"])
-        self.outputs["torque"][...] = rigid_body_torque(par["inertia"], w, acc + ff)
-        self.outputs["attitude_error"][...] = Qe
-
-    def _initialize(self, t0: float) -> None:
-        self._control()
-
-    def _step(self, t: float, h: float) -> None:
-        self._control()
+    def kernel_law(self) -> tuple[str, list[float]]:
+        """:func:`homogeneous_attitude_acceleration` for ``jit_kernels.tracking_inner_step``:
+        [-k_qf, k_omegaf, alpha1, alpha2], alpha1 formed as there."""
+        alpha2 = self.params["alpha2"]
+        return "homogeneous", [-self.params["k_qf"], self.params["k_omegaf"], alpha2 / (2.0 - alpha2), alpha2]

@@ -8,7 +8,9 @@ The inner loops (``InnerAftntsc``, ``InnerPd``, ``InnerFtc``) all track the atti
   (eq. 54), with the Mode D shortcut ``w_d = w_d_dot = 0``;
 - :func:`rigid_body_torque` — ``Gamma = I accel + w x (I w)`` (eq. 1, diagonal inertia);
 - :func:`inner_parameter_specs`, :func:`validate_inertia`, :func:`inner_variables` — the contract of
-  docs/architecture.md for the baselines' parameters and ports.
+  docs/architecture.md for the baselines' parameters and ports;
+- :class:`AttitudeTrackingLoop` — the whole component frame of the baseline attitude loops (CCFC's PD,
+  FTC's homogeneous law): they give only their attitude acceleration.
 
 Every quaternion map is a batched kernel of :mod:`quadfleet.components.quaternion` (one implementation
 for the whole code base).
@@ -18,8 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadfleet.components import quaternion
-from quadfleet.components.interface import ParameterSpec, Variable, var
+from quadfleet.components import jit, quaternion
+from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.errors import ScenarioError
 
 DEFAULT_INERTIA = [[0.039, 0.039, 0.12]] * 6  # spec §1.3, kg m^2 (diagonal)
@@ -108,3 +110,73 @@ def inner_variables(n: int) -> list[Variable]:
         ),
         var("branch", "output", (n,), "1", "0 nominal (the baseline loops have no limiter)", 0, dtype="int64"),
     ]
+
+
+class AttitudeTrackingLoop(Component):
+    """The frame of the baseline attitude loops (spec §5): ``Gamma = I [accel(Q~, w~) + ff] + w x I w``.
+
+    A subclass gives :meth:`attitude_acceleration` (the law on the error quaternion's vector part and the
+    rate error) and its parameters; the tracking terms (:func:`attitude_tracking_terms`), the torque map
+    and the ports are the same for every baseline. Memoryless (no state): each step is the command
+    from the inputs at its start.
+
+    Speed: with the numba kernels (``components/jit.py``) and a law the kernel knows (:meth:`kernel_law`)
+    every step after the initialisation is one call of ``jit_kernels.tracking_inner_step`` (either
+    actuation mode); the numpy :meth:`_control` remains the reference.
+    """
+
+    KIND = "inner"
+    STATE = ()
+
+    def _validate_parameters(self) -> None:
+        validate_inertia(self.name, self.params)
+
+    def _declare(self) -> list[Variable]:
+        return inner_variables(self.params["n_agents"])
+
+    def attitude_acceleration(self, q_err: np.ndarray, w_err: np.ndarray) -> np.ndarray:
+        """The law's body angular acceleration (N, 3) from ``q~`` (the vector part of Q~) and ``w~``."""
+        raise NotImplementedError
+
+    def kernel_law(self) -> tuple[str, list[float]] | None:
+        """The law as ``jit_kernels.tracking_inner_step`` takes it: (name in ``TRACKING_LAWS``, its
+        parameters), or None when the kernel does not know it (numpy path only, the default)."""
+        return None
+
+    def _control(self) -> None:
+        """The numpy reference step: torque and Q~ from the current inputs."""
+        i = self.inputs
+        w = i["angular_velocity"]
+        Qe, we, ff = attitude_tracking_terms(
+            i["attitude_desired"], i["quaternion"], w, i["rate_desired"], i["rate_desired_dot"]
+        )
+        acc = self.attitude_acceleration(Qe[:, :3], we) + ff
+        self.outputs["torque"][...] = rigid_body_torque(self.params["inertia"], w, acc)
+        self.outputs["attitude_error"][...] = Qe
+
+    def _initialize(self, t0: float) -> None:
+        self._control()
+        self._setup_kernels()
+
+    def _step(self, t: float, h: float) -> None:
+        if self._kernels is None:
+            self._control()
+        else:  # the buffers looked up at every step: an FMU adapter may rebind them after the initialisation
+            i, o = self.inputs, self.outputs
+            self._kernels.tracking_inner_step(
+                i["quaternion"], i["angular_velocity"], i["attitude_desired"], i["rate_desired"],
+                i["rate_desired_dot"], self._k_inertia, self._k_prm, o["torque"], o["attitude_error"],
+            )  # fmt: skip
+
+    def _setup_kernels(self) -> None:
+        """Select the kernel when the law is known to it, with its constants: the inertia (contiguous) and the
+        parameters ``[law id, law parameters]`` in one array (numba's dispatch costs ~0.1 us per argument)."""
+        self._kernels = None
+        law = self.kernel_law()
+        kernels = None if law is None else jit.kernels()
+        if kernels is None:
+            return
+        name, values = law
+        self._k_prm = np.array([kernels.TRACKING_LAWS[name], *values], dtype=float)
+        self._k_inertia = np.ascontiguousarray(self.params["inertia"], dtype=float)
+        self._kernels = kernels

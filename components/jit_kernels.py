@@ -518,3 +518,214 @@ def plant_step(t, h, substeps, x, xw, xn, u, torque, inv_m, inv_i, gyro, g, thru
         for c in range(4):
             quat_o[j, c] = x[j, 6 + c]
     return -1
+
+
+# --- baseline controllers (CCFC, FTC of Table 1): outer and inner loops ---------------------------------------
+_LAW_CCFC = 0
+_LAW_FTC = 1
+_LAW_PD = 0
+_LAW_HOMOGENEOUS = 1
+#: the outer laws of :func:`consensus_outer_step` (``prm[9]``), by name (``ConsensusOuterLoop.kernel_law``)
+CONSENSUS_LAWS = {"ccfc": _LAW_CCFC, "ftc": _LAW_FTC}
+#: the attitude laws of :func:`tracking_inner_step` (``prm[0]``), by name (``AttitudeTrackingLoop.kernel_law``)
+TRACKING_LAWS = {"pd": _LAW_PD, "homogeneous": _LAW_HOMOGENEOUS}
+
+
+@_inline
+def _sig(x: float, a: float) -> float:
+    """ftc.sig for one entry: sgn(x)|x|^a, 0 at 0."""
+    return math.copysign(abs(x) ** a, x)
+
+
+@_inline
+def _apf_row(j, p, obs, pair_w, nb_ptr, nb_idx, prm, out):
+    """OuterSetup.avoidance_or_none for follower j: its a_av = A_j (3,) into ``out`` (A_dot is not needed).
+
+    Obstacles first (f1 (.) sum_k B-hat r, ``obs`` rows [c, r_in, r_out]), then the vehicles (f2 (.) sum_i
+    w_ji B-hat r over the candidates ``nb_idx[nb_ptr[j]:nb_ptr[j + 1]]``, ascending), each block added only
+    when one of its pairs is inside the band, in the order of the numpy gate and ``avoidance.pair_sums``.
+    ``prm`` starts [clamp, R_d, R_c, f1 (3), f2 (3)].
+    """
+    clamp, Rd, Rc = prm[0], prm[1], prm[2]
+    a0 = a1 = a2 = 0.0
+    s0 = s1 = s2 = 0.0
+    hit = False
+    for k in range(obs.shape[0]):
+        r0 = p[j, 0] - obs[k, 0]
+        r1 = p[j, 1] - obs[k, 1]
+        r2 = p[j, 2] - obs[k, 2]
+        d = math.sqrt((r0 * r0 + r1 * r1) + r2 * r2)
+        if d < obs[k, 4]:
+            B = _clamped_barrier(d, obs[k, 3], obs[k, 4], clamp)[0]
+            s0 += B * r0
+            s1 += B * r1
+            s2 += B * r2
+            hit = True
+    if hit:
+        a0, a1, a2 = prm[3] * s0, prm[4] * s1, prm[5] * s2
+    s0 = s1 = s2 = 0.0
+    hit = False
+    for q in range(nb_ptr[j], nb_ptr[j + 1]):
+        i = nb_idx[q]
+        w = pair_w[j, i]
+        if w == 0.0:
+            continue
+        r0 = p[j, 0] - p[i, 0]
+        r1 = p[j, 1] - p[i, 1]
+        r2 = p[j, 2] - p[i, 2]
+        d = math.sqrt((r0 * r0 + r1 * r1) + r2 * r2)
+        if d < Rc:
+            B = _clamped_barrier(d, Rd, Rc, clamp)[0]
+            s0 += w * (B * r0)
+            s1 += w * (B * r1)
+            s2 += w * (B * r2)
+            hit = True
+    if hit:
+        a0, a1, a2 = a0 + prm[6] * s0, a1 + prm[7] * s1, a2 + prm[8] * s2
+    out[0] = a0
+    out[1] = a1
+    out[2] = a2
+
+
+@_jit
+def consensus_outer_step(p, v, p0, v0, a0, link, leader_link, H_ptr, H_idx, H_val, nb_ptr, nb_idx, pair_w, fleet,
+                         obs, prm, U_o, T_o, avoid_o, branch_o, sliding_o):  # fmt: skip
+    """ConsensusOuterLoop._step for actuation force on the fixed graph ("drop", every link up); 0, or 1 if not.
+
+    Returns 1 without writing anything when some entry of ``link`` (N, N) or ``leader_link`` (N,) is not 1
+    (the caller takes the numpy path, which switches to the active graph). Otherwise, per follower:
+    formation.local_errors_from_matrix (``H`` in CSR, columns ascending), OuterSetup.avoidance_or_none
+    (:func:`_apf_row`), the law's desired error acceleration (``prm[9]``: ccfc_error_acceleration,
+    prm[10:12] = [-gamma0, gamma1]; or ntsm_surface + ntsm_error_acceleration, prm[10:15] = [beta_f,
+    gamma_f, -(beta_f / gamma_f), 2 - gamma_f, K_f], writing s into ``sliding_o`` when it has N rows),
+    OuterSetup.consensus_thrust_vector and CommandOutput (force: U, |U|), branch 0.
+    ``fleet`` (N, 7) rows [D_j (3), -m_j/d_bar_j, -m_j b_j/d_bar_j, m_j g, m_j]; ``obs`` (K, 5) rows
+    [c_k (3), R_b, R_a]; ``prm`` = [clamp, R_d, R_c, f1 (3), f2 (3), law, law parameters].
+    """
+    n = p.shape[0]
+    for j in range(n):
+        if leader_link[j] != 1.0:
+            return 1
+        for i in range(n):
+            if link[j, i] != 1.0:
+                return 1
+    ftc = prm[9] == _LAW_FTC
+    write_s = sliding_o.shape[0] == n
+    xi = np.empty((n, 3))
+    vi = np.empty((n, 3))
+    for j in range(n):
+        for c in range(3):
+            xi[j, c] = (p[j, c] - p0[c]) - fleet[j, c]
+            vi[j, c] = v[j, c] - v0[c]
+    av = np.empty(3)
+    for j in range(n):
+        _apf_row(j, p, obs, pair_w, nb_ptr, nb_idx, prm, av)
+        t2 = 0.0
+        for c in range(3):
+            ep = 0.0
+            ev = 0.0
+            for q in range(H_ptr[j], H_ptr[j + 1]):
+                i = H_idx[q]
+                ep += H_val[q] * xi[i, c]
+                ev += H_val[q] * vi[i, c]
+            if ftc:
+                s = ep + _sig(ev, prm[11]) / prm[10]
+                des = prm[12] * _sig(ev, prm[13]) - prm[14] * _sign(s)
+                if write_s:
+                    sliding_o[j, c] = s
+            else:
+                des = prm[10] * ep - prm[11] * ev
+            u = fleet[j, 3] * des + fleet[j, 4] * a0[c]
+            if c == 2:
+                u = u + fleet[j, 5]
+            u = u - fleet[j, 6] * av[c]
+            U_o[j, c] = u
+            avoid_o[j, c] = av[c]
+            t2 += u * u
+        T_o[j] = math.sqrt(t2)
+        branch_o[j] = 0
+    return 0
+
+
+@_inline
+def _tracking_terms(j, Q, w, Qd, wd, wd_dot, desired, e, we, ff):
+    """inner_common.attitude_tracking_terms for row j: Q~ (eta~ >= 0) into ``e`` (4,), w~ and ff into (3,).
+
+    ``desired``: some entry of w_d or w_d_dot is non-zero (fleet-wide, as desired_rate_terms decides);
+    otherwise w~ = w and ff = 0 exactly.
+    """
+    d0, d1, d2, de = Qd[j, 0], Qd[j, 1], Qd[j, 2], Qd[j, 3]
+    q0, q1, q2, eta = Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3]
+    # Q~ = Qd^-1 (x) Q = [eta_d q - eta q_d - q_d x q; eta_d eta + q_d . q], then eta~ >= 0
+    e0 = ((-(d0 * eta) - d1 * q2) + d2 * q1) + de * q0
+    e1 = ((d0 * q2 - d1 * eta) - d2 * q0) + de * q1
+    e2 = ((-(d0 * q1) + d1 * q0) - d2 * eta) + de * q2
+    e3 = ((d0 * q0 + d1 * q1) + d2 * q2) + de * eta
+    sg = math.copysign(1.0, e3)
+    e[0] = e0 * sg
+    e[1] = e1 * sg
+    e[2] = e2 * sg
+    e[3] = e3 * sg
+    if not desired:
+        for c in range(3):
+            we[c] = w[j, c]
+            ff[c] = 0.0
+        return
+    e0, e1, e2, e3 = e[0], e[1], e[2], e[3]
+    # R(Q~) = (eta^2 - q.q) I + 2 q q^T - 2 eta S(q)
+    tr = e3 * e3 - ((e0 * e0 + e1 * e1) + e2 * e2)
+    R00 = tr + 2.0 * e0 * e0
+    R11 = tr + 2.0 * e1 * e1
+    R22 = tr + 2.0 * e2 * e2
+    R01 = 2.0 * e0 * e1 + 2.0 * e3 * e2
+    R10 = 2.0 * e0 * e1 - 2.0 * e3 * e2
+    R02 = 2.0 * e0 * e2 - 2.0 * e3 * e1
+    R20 = 2.0 * e0 * e2 + 2.0 * e3 * e1
+    R12 = 2.0 * e1 * e2 + 2.0 * e3 * e0
+    R21 = 2.0 * e1 * e2 - 2.0 * e3 * e0
+    r0 = (R00 * wd[j, 0] + R01 * wd[j, 1]) + R02 * wd[j, 2]
+    r1 = (R10 * wd[j, 0] + R11 * wd[j, 1]) + R12 * wd[j, 2]
+    r2 = (R20 * wd[j, 0] + R21 * wd[j, 1]) + R22 * wd[j, 2]
+    we[0] = w[j, 0] - r0
+    we[1] = w[j, 1] - r1
+    we[2] = w[j, 2] - r2
+    ff[0] = ((R00 * wd_dot[j, 0] + R01 * wd_dot[j, 1]) + R02 * wd_dot[j, 2]) - (we[1] * r2 - we[2] * r1)
+    ff[1] = ((R10 * wd_dot[j, 0] + R11 * wd_dot[j, 1]) + R12 * wd_dot[j, 2]) - (we[2] * r0 - we[0] * r2)
+    ff[2] = ((R20 * wd_dot[j, 0] + R21 * wd_dot[j, 1]) + R22 * wd_dot[j, 2]) - (we[0] * r1 - we[1] * r0)
+
+
+@_jit
+def tracking_inner_step(Q, w, Qd, wd, wd_dot, inertia, prm, torque_o, q_err_o):
+    """AttitudeTrackingLoop._control: the baseline attitude laws with feed-forward and the rigid-body torque.
+
+    attitude_tracking_terms (:func:`_tracking_terms`), the law (``prm[0]``: pd_attitude_acceleration,
+    prm[1:3] = [-k_q, k_w]; or homogeneous_attitude_acceleration, prm[1:5] = [-k_q, k_w, alpha1, alpha2]),
+    ``+ ff``, then rigid_body_torque ``I acc + w x (I w)``. Writes the torque and Q~.
+    """
+    homogeneous = prm[0] == _LAW_HOMOGENEOUS
+    nkq, kw = prm[1], prm[2]
+    n = Q.shape[0]
+    desired = False
+    for j in range(n):
+        for c in range(3):
+            if wd[j, c] != 0.0 or wd_dot[j, c] != 0.0:
+                desired = True
+    e = np.empty(4)
+    we = np.empty(3)
+    ff = np.empty(3)
+    acc = np.empty(3)
+    for j in range(n):
+        _tracking_terms(j, Q, w, Qd, wd, wd_dot, desired, e, we, ff)
+        for c in range(4):
+            q_err_o[j, c] = e[c]
+        for c in range(3):
+            if homogeneous:
+                a = nkq * _sig(e[c], prm[3]) - kw * _sig(we[c], prm[4])
+            else:
+                a = nkq * e[c] - kw * we[c]
+            acc[c] = a + ff[c]
+        w0, w1, w2 = w[j, 0], w[j, 1], w[j, 2]
+        I0, I1, I2 = inertia[j, 0], inertia[j, 1], inertia[j, 2]
+        torque_o[j, 0] = I0 * acc[0] + (w1 * (I2 * w2) - w2 * (I1 * w1))
+        torque_o[j, 1] = I1 * acc[1] + (w2 * (I0 * w0) - w0 * (I2 * w2))
+        torque_o[j, 2] = I2 * acc[2] + (w0 * (I1 * w1) - w1 * (I0 * w0))

@@ -31,12 +31,15 @@ loops' avoidance at large N (``OuterSetup`` uses it from ``SPARSE_MIN_AGENTS`` f
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse
-from scipy.spatial import cKDTree
 
 from quadfleet.components import formation
 from quadfleet.components.avoidance import clamped_barrier, obstacle_apf
+
+if TYPE_CHECKING:
+    import scipy.sparse
 
 #: below this many agents the pairs come from a cached upper-triangle index list (a broadcast over the
 #: N (N - 1) / 2 pairs is cheaper than building a tree: 4 us vs 9 us at N = 6, equal near N = 20)
@@ -73,6 +76,8 @@ def close_pairs(positions: np.ndarray, radius: float) -> tuple[np.ndarray, np.nd
         diff = positions[a] - positions[b]
         keep = np.add.reduce(diff * diff, -1) <= reach * reach
         return a[keep], b[keep]
+    from scipy.spatial import cKDTree  # imported on first use: small fleets never need scipy (start-up)
+
     pairs = cKDTree(positions).query_pairs(reach, output_type="ndarray")
     return pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
 
@@ -282,6 +287,8 @@ def consensus_matrix_sparse(adjacency: np.ndarray, pinning: np.ndarray) -> scipy
     degree sums may differ in the last bit (a different summation order), which is why ``OuterSetup``
     converts its dense ``H`` instead. A product ``H @ x`` costs O(edges).
     """
+    import scipy.sparse
+
     A = scipy.sparse.csr_array(np.asarray(adjacency, dtype=float))
     degree = np.asarray(A.sum(axis=1)).ravel() + np.asarray(pinning, dtype=float)
     H = scipy.sparse.diags_array(degree, format="csr") - A
@@ -291,3 +298,20 @@ def consensus_matrix_sparse(adjacency: np.ndarray, pinning: np.ndarray) -> scipy
 
 #: (e_p, e_v) for a CSR ``H``: the dense step-path form works unchanged (``H @ x`` is the same operation)
 local_errors_sparse = formation.local_errors_from_matrix
+
+
+def csr_arrays(H) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(indptr, indices int64, values float64) of a dense (N, N) array or a scipy CSR array, each row's
+    columns ascending: the non-zero entries, copied (the kernels' form of the consensus matrix).
+
+    A dense ``H`` is converted with numpy alone (row-major ``np.nonzero``: the entries and the order of
+    ``scipy.sparse.csr_array(H)`` after ``sort_indices``), so small fleets never import scipy.
+    """
+    if isinstance(H, np.ndarray):
+        nz = H != 0.0
+        rows, cols = np.nonzero(nz)
+        indptr = np.zeros(len(H) + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=len(H)), out=indptr[1:])
+        return indptr, cols.astype(np.int64), H[nz].astype(float)
+    H.sort_indices()
+    return H.indptr.astype(np.int64), H.indices.astype(np.int64), H.data.astype(float)

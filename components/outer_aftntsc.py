@@ -43,7 +43,6 @@ all-pairs loops (docs/scaling.md).
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse
 
 from quadfleet.components import jit, neighbours, sliding
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
@@ -432,11 +431,7 @@ class OuterAftntsc(Component):
         """
         s = self._setup
         if self._k_H is None or self._k_H[0] is not s.H:
-            Hc = s.H if s.sparse else scipy.sparse.csr_array(s.H)
-            Hc.sort_indices()
-            ptr = Hc.indptr.astype(np.int64)
-            idx = Hc.indices.astype(np.int64)
-            self._k_H = (s.H, ptr, idx, Hc.data.astype(float))
+            self._k_H = (s.H, *neighbours.csr_arrays(s.H))
         nb = self._k_pairs if self._k_lists is None else self._k_lists.lists(self.inputs["position"])
         return (*self._k_H[1:], *nb)
 

@@ -30,15 +30,17 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse
 
-from quadfleet.components import avoidance, formation, neighbours
+from quadfleet.components import avoidance, formation, jit, neighbours
 from quadfleet.components.attitude_command import AttitudeCommandShaper, vecdot
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.errors import ScenarioError
+
+if TYPE_CHECKING:
+    import scipy.sparse
 
 #: spec §4.1 obstacles ``p_bk`` (x = leader x at t = 20, 40, 60 s)
 DEFAULT_OBSTACLES = [
@@ -632,6 +634,8 @@ class OuterSetup:
         """
         if not self.sparse:
             return H
+        import scipy.sparse  # imported on first use: small fleets never need scipy (start-up)
+
         Hc = scipy.sparse.csr_array(H)
         Hc.sort_indices()
         return Hc
@@ -935,6 +939,12 @@ class ConsensusOuterLoop(Component):
 
     A subclass gives :meth:`error_acceleration` (the desired ``e_v_dot`` from the local errors) and may
     append ports in :meth:`extra_variables`; everything else is the same for CCFC and FTC.
+
+    Speed: with the numba kernels (``components/jit.py``) and a law the kernel knows (:meth:`kernel_law`),
+    the common step (actuation ``force``, ``on_link_failure = "drop"``, every link up) is one call of
+    ``jit_kernels.consensus_outer_step`` that writes the outputs in place (~10x cheaper at N = 6); the
+    initialisation, Mode C (the shaper), "hold", link outages and the steps back to the fixed graph take
+    the numpy methods here, which remain the reference.
     """
 
     KIND = "outer"
@@ -957,6 +967,11 @@ class ConsensusOuterLoop(Component):
         """The desired error acceleration (N, 3) from the local errors (the method's law)."""
         raise NotImplementedError
 
+    def kernel_law(self) -> tuple[str, list[float]] | None:
+        """The law as ``jit_kernels.consensus_outer_step`` takes it: (name in ``CONSENSUS_LAWS``, its
+        parameters), or None when the kernel does not know it (numpy path only, the default)."""
+        return None
+
     def _thrust_vector(self, initial: bool = False) -> np.ndarray:
         s, i = self._setup, self.inputs
         p, v = i["position"], i["velocity"]
@@ -973,7 +988,81 @@ class ConsensusOuterLoop(Component):
     def _initialize(self, t0: float) -> None:
         limited = self._command.initialize(self._thrust_vector(True), self.inputs["quaternion"], self.outputs)
         write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
+        self._setup_kernels()
 
     def _step(self, t: float, h: float) -> None:
+        if self._kernels is not None and self._setup.links_nominal and self._step_compiled():
+            return
         limited = self._command.step(self._thrust_vector(), self.inputs["quaternion"], h, self.outputs)
         write_limited_branch(self.outputs["branch"], limited, self._setup.isolated)
+
+    # --- compiled step (numba, ``jit``): the common case in one kernel call ------------------------------
+    def _setup_kernels(self) -> None:
+        """Select the kernel for the cases it covers: a known law, actuation force, "drop" (no receiver memory).
+
+        Packs the scalar parameters into one array (numba's dispatch costs ~0.1 us per argument):
+        ``[clamp, R_d, R_c, f1 (3), f2 (3), law id, law parameters]``, and the obstacles into (K, 5) rows.
+        """
+        self._kernels = None
+        law = self.kernel_law()
+        if law is None or self._hold is not None or self._command.shaper is not None:
+            return
+        kernels = jit.kernels()
+        if kernels is None:
+            return
+        s = self._setup
+        name, values = law
+        self._k_prm = np.array(
+            [s.clamp, s.repulsion_inner, s.repulsion_outer, *s.obstacle_weight, *s.repulsion_weight,
+             kernels.CONSENSUS_LAWS[name], *values], dtype=float,
+        )  # fmt: skip
+        self._k_obstacles = np.ascontiguousarray(
+            np.column_stack([s.obstacle_centers, s.obstacle_inner, s.obstacle_outer]), dtype=float
+        )
+        self._k_pair_w = np.ascontiguousarray(s.pair_weights, dtype=float)
+        if s.sparse:  # candidates within R_c + skin, rebuilt when some follower has moved skin / 2
+            self._k_lists = neighbours.VerletLists(s.repulsion_outer, NEIGHBOUR_SKIN)
+            self._k_pairs = None
+        else:  # constant: every pair with a non-zero weight, each row's columns ascending
+            self._k_lists = None
+            self._k_pairs = neighbours.csr_arrays(s.pair_weights != 0.0)[:2]
+        self._k_no_sliding = np.zeros((0, 3))  # the kernel writes s only into an (N, 3) "sliding" output
+        self._k_graph = None  # (H, its CSR arrays, the per-follower table) of the fixed graph, built on first use
+        self._kernels = kernels
+
+    def _kernel_graph(self) -> tuple:
+        """(H, H_ptr, H_idx, H_val, fleet) of the fixed graph for ``consensus_outer_step``, built once.
+
+        Used while every link is up, so :attr:`OuterSetup.H` and the force factors are the fixed graph's;
+        ``H`` goes in CSR (columns ascending), ``fleet`` rows are [D_j, -m_j/d_bar_j, -m_j b_j/d_bar_j,
+        m_j g, m_j] (the factors of :meth:`OuterSetup.consensus_thrust_vector`, the same doubles).
+        """
+        s = self._setup
+        graph = self._k_graph
+        if graph is None or graph[0] is not s.H:
+            csr = neighbours.csr_arrays(s.H)  # dense, or CSR from OuterSetup._consensus
+            fleet = np.column_stack([s.offsets, s._neg_m_over_d[:, 0], s._neg_mb_over_d[:, 0], s._mg, s._m_col[:, 0]])
+            graph = self._k_graph = (s.H, *csr, np.ascontiguousarray(fleet, dtype=float))
+        return graph
+
+    def _step_compiled(self) -> bool:
+        """One ``consensus_outer_step`` call; False (nothing written) when some link is down: numpy path.
+
+        The buffers are looked up at every step (an FMU adapter may rebind them to its own after the
+        initialisation). The repulsion candidates are every weighted pair below :data:`SPARSE_MIN_AGENTS`,
+        ``neighbours.VerletLists`` from there (a superset of the pairs within R_c: the same non-zero terms
+        in the same order as a loop over all pairs; docs/scaling.md).
+        """
+        i, o = self.inputs, self.outputs
+        nb = self._k_pairs if self._k_lists is None else self._k_lists.lists(i["position"])
+        _, H_ptr, H_idx, H_val, fleet = self._kernel_graph()
+        status = self._kernels.consensus_outer_step(
+            i["position"], i["velocity"], i["leader_position"], i["leader_velocity"], i["leader_acceleration"],
+            i["link_active"], i["leader_link_active"], H_ptr, H_idx, H_val, *nb, self._k_pair_w, fleet,
+            self._k_obstacles, self._k_prm, o["thrust_vector"], o["thrust"], o["avoidance"], o["branch"],
+            o.get("sliding", self._k_no_sliding),
+        )  # fmt: skip
+        if status:
+            return False
+        self._setup.links_changed = False  # as OuterSetup.apply_links with every link up
+        return True

@@ -25,7 +25,6 @@ Vectors are on the last axis (…, 3); per-agent scalars are (N,). Every functio
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import hyp2f1
 
 _TWO_POW_M34 = 2.0**-0.75
 _add_reduce = np.add.reduce  # the ufunc methods directly: ``x.sum(-1)`` adds a Python wrapper per call
@@ -305,5 +304,7 @@ def settling_time_fixed_time(x0: float, a: float, b: float, p: float, q: float) 
     z = -a * u0**k / b
     # Pfaff: 2F1(1, c-1; c; z) = (1 - z)^-1 2F1(1, 1; c; z/(z - 1)), c = 1 + 1/k
     w = z / (z - 1.0)
+    from scipy.special import hyp2f1  # imported on first use (start-up of every run)
+
     f = hyp2f1(1.0, 1.0, 1.0 + 1.0 / k, w) / (1.0 - z)
     return float(u0 / (b * (1.0 - q)) * f)

@@ -51,14 +51,15 @@ class RunResult:
 
 
 def software_versions() -> dict[str, str]:
+    import importlib.metadata
+
     import mcap
     import orjson
-    import scipy
 
     return {
         "quadfleet": quadfleet.__version__,
         "numpy": np.__version__,
-        "scipy": scipy.__version__,
+        "scipy": importlib.metadata.version("scipy"),  # without importing scipy (start-up)
         "mcap": getattr(mcap, "__version__", "unknown"),
         "orjson": orjson.__version__,
         "python": sys.version.split()[0],

@@ -249,3 +249,36 @@ def test_outer_loop_avoidance_equals_the_dense_reference_in_a_generated_run(n):
         vehicle_steps += np.count_nonzero(ref_v[0]) > 0
     master.terminate()
     assert obstacle_steps > 0 and (vehicle_steps > 0 or n < 10)  # N = 6 starts with no pair in the band
+
+
+def test_csr_arrays_of_a_dense_matrix_are_scipys():
+    """The numpy conversion of a dense H gives scipy's sorted CSR arrays exactly (entries, order, dtypes)."""
+    import scipy.sparse
+
+    rng = np.random.default_rng(11)
+    for n in (1, 6, 17):
+        H = rng.normal(size=(n, n)) * (rng.uniform(size=(n, n)) < 0.4)
+        ref = scipy.sparse.csr_array(H)
+        ref.sort_indices()
+        for got in (neighbours.csr_arrays(H), neighbours.csr_arrays(scipy.sparse.csr_array(H))):
+            for a, b in zip(got, (ref.indptr, ref.indices, ref.data)):
+                assert np.array_equal(a, b)
+            assert [a.dtype for a in got] == [np.int64, np.int64, np.float64]
+
+
+def test_a_small_aftntsc_run_does_not_import_scipy():
+    """Start-up: scipy.sparse, .spatial and .special (~0.25 s of imports) only where needed (large fleets,
+    the settling-time bound, tools); numba itself loads ``scipy`` and its BLAS bindings (scipy.linalg)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, tempfile, os; from quadfleet.cosim.runner import run_scenario; "
+        "HEAVY = [['scipy', m] for m in ('sparse', 'spatial', 'special')]; "
+        "from quadfleet.scenarios.loader import load_scenario; d = tempfile.mkdtemp(); "
+        "sc = load_scenario('paper-sim1', ['duration=0.01']); "
+        "run_scenario(sc, os.path.join(d, 'a.mcap'), handle_signals=False); "
+        "print(sorted(m for m in sys.modules if m.split('.')[:2] in HEAVY)[:3])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
