@@ -64,14 +64,11 @@ def vehicle_layout(comp: Component, names: list[str]) -> tuple[cdr.CdrLayout, st
 
 #: staged messages per topic before they go to the writer as one block (~0.26 s of a 1 ms run)
 STAGE_ROWS = 256
-
-
-def _payloads(words: np.ndarray) -> np.ndarray:
-    """CDR payloads (M, 4 + 8 W) uint8 from the (M, W) int64 words of M messages (bit-exact copies)."""
-    out = np.empty((len(words), cdr.HEADER + 8 * words.shape[1]), dtype=np.uint8)
-    out[:, : cdr.HEADER] = np.frombuffer(cdr.ENCAPSULATION, dtype=np.uint8)
-    out[:, cdr.HEADER :] = np.ascontiguousarray(words).view(np.uint8)
-    return out
+#: zstd level of the log's chunks. Measured on the chunks of a 20 s paper-sim1 log (93 MB, one idle core,
+#: best of 3): level 1 2.98:1 at 644 MB/s, -3 2.74:1 at 1388 MB/s, -5 2.58:1 at 1456 MB/s. -3: the log
+#: ~9 % larger, compressing it half the CPU (what a Monte Carlo study on busy cores pays). Readers need
+#: nothing: the level is not part of the format.
+ZSTD_LEVEL = -3
 
 
 class _StagedTopic:
@@ -135,7 +132,8 @@ class _StagedTopic:
         if not m:
             return
         times = np.rint(self.stage[:m, 0] * 1e9).astype(np.int64)
-        writer.add_message_block(self.channel, times, _payloads(self.stage_int[:m]), self.sequence)
+        payloads = self.stage_int[:m].view(np.uint8)  # the words' bytes, after the CDR header
+        writer.add_message_block(self.channel, times, payloads, self.sequence, prefix=cdr.ENCAPSULATION)
         self.sequence += m
         self.count = 0
 
@@ -442,7 +440,7 @@ class RunLog:
     def __init__(self, path: str | Path, scenario_toml: str, software: dict[str, str]):
         self.path = Path(path)
         self._fh: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        self.writer = FastMcapWriter(self._fh, chunk_size=1024 * 1024)
+        self.writer = FastMcapWriter(self._fh, chunk_size=1024 * 1024, compression_level=ZSTD_LEVEL)
         self.writer.start(profile="", library="quadfleet")
         self.writer.add_metadata("scenario", {"toml": scenario_toml})
         self.writer.add_metadata("software", dict(software))

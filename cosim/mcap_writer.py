@@ -27,6 +27,10 @@ OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_METADATA = 0x07, 0x08, 0x0B,
 OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0D, 0x0E, 0x0F
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
+#: the same header as fields of a structured view (packed, little-endian) for blocks of messages
+_HEAD_NAMES = ["op", "len", "ch", "seq", "lt", "pt"]
+_HEAD_FORMATS = ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"]
+_HEAD_OFFSETS = [0, 1, 9, 11, 15, 23]
 
 
 def _string(s: str) -> bytes:
@@ -173,47 +177,40 @@ class FastMcapWriter:
             self._flush_chunk()
 
     def add_message_block(
-        self, channel_id: int, log_times: np.ndarray, payloads: np.ndarray, first_sequence: int
+        self, channel_id: int, log_times: np.ndarray, payloads: np.ndarray, first_sequence: int, prefix: bytes = b""
     ) -> None:
         """Append ``len(log_times)`` messages of one channel with equal-size payloads in one go.
 
-        ``log_times`` (M,) int64 ns in non-decreasing order (publish time = log time); ``payloads`` (M, L) uint8;
-        sequences ``first_sequence, first_sequence + 1, ...``. The records are built as one packed numpy
-        structured array (one copy of the payloads), the file bytes equal those of M :meth:`add_message`
-        calls (tested). This is the log's hot path: ~1 µs per message instead of ~4.
+        ``log_times`` (M,) int64 ns in non-decreasing order (publish time = log time); ``payloads`` (M, L) uint8
+        (any strides), each message's data ``prefix + payloads[k]``; sequences ``first_sequence,
+        first_sequence + 1, ...``. The records are built in one (M, 31 + len(prefix) + L) uint8 array:
+        the headers through a structured view of its first 31 columns, the data by one strided copy, and
+        the array is appended to the chunk without another copy. The file bytes equal those of M
+        :meth:`add_message` calls (tested). This is the log's hot path: well under 1 µs per message.
         """
         m = len(log_times)
         if m == 0:
             return
-        size = payloads.shape[1]
+        size = len(prefix) + payloads.shape[1]
         record = 31 + size
         room = -(-(self._chunk_size - len(self._chunk)) // record)  # messages until the chunk is full
         if 0 < room < m:  # split where single messages would start a new chunk: the same bytes
-            self.add_message_block(channel_id, log_times[:room], payloads[:room], first_sequence)
-            self.add_message_block(channel_id, log_times[room:], payloads[room:], first_sequence + room)
+            self.add_message_block(channel_id, log_times[:room], payloads[:room], first_sequence, prefix)
+            self.add_message_block(channel_id, log_times[room:], payloads[room:], first_sequence + room, prefix)
             return
-        rec = np.empty(
-            m,
-            dtype=np.dtype(
-                [
-                    ("op", "u1"),
-                    ("len", "<u8"),
-                    ("ch", "<u2"),
-                    ("seq", "<u4"),
-                    ("lt", "<u8"),
-                    ("pt", "<u8"),
-                    ("data", f"V{size}"),
-                ]
-            ),
-        )
+        raw = np.empty((m, record), dtype=np.uint8)
+        head = raw.view(np.dtype({"names": _HEAD_NAMES, "formats": _HEAD_FORMATS, "offsets": _HEAD_OFFSETS,
+                                  "itemsize": record})).reshape(m)  # fmt: skip
         times = np.asarray(log_times, dtype=np.int64)
-        rec["op"] = OP_MESSAGE
-        rec["len"] = 22 + size
-        rec["ch"] = channel_id
-        rec["seq"] = np.arange(first_sequence, first_sequence + m, dtype=np.uint32)
-        rec["lt"] = times
-        rec["pt"] = times
-        rec["data"] = np.ascontiguousarray(payloads).view(f"V{size}").reshape(m)
+        head["op"] = OP_MESSAGE
+        head["len"] = 22 + size
+        head["ch"] = channel_id
+        head["seq"] = np.arange(first_sequence, first_sequence + m, dtype=np.uint32)
+        head["lt"] = times
+        head["pt"] = times
+        if prefix:
+            raw[:, 31 : 31 + len(prefix)] = np.frombuffer(prefix, dtype=np.uint8)
+        raw[:, 31 + len(prefix) :] = payloads
         chunk = self._chunk
         t_first, t_last = int(times[0]), int(times[-1])
         if not chunk:
@@ -221,12 +218,12 @@ class FastMcapWriter:
             self._chunk_end = t_last
         self._chunk_start = min(self._chunk_start, t_first)
         self._chunk_end = max(self._chunk_end, t_last)
-        offsets = len(chunk) + np.arange(m, dtype=np.int64) * rec.itemsize
+        offsets = len(chunk) + np.arange(m, dtype=np.int64) * record
         idx = self._chunk_index.get(channel_id)
         if idx is None:
             idx = self._chunk_index[channel_id] = []
         idx.append(np.stack([times, offsets], axis=1).astype("<u8"))
-        chunk += rec.tobytes()
+        chunk += memoryview(raw).cast("B")
         self._channel_counts[channel_id] += m
         self._message_count += m
         if self._start_time is None or t_first < self._start_time:

@@ -123,12 +123,14 @@ def test_decode_fields_gathers_rows_and_checks_headers():
 
 
 def test_message_block_writes_the_bytes_of_single_messages():
-    """add_message_block == the same messages through add_message (records, indexes, statistics, chunks)."""
+    """add_message_block == the same messages through add_message (records, indexes, statistics, chunks),
+    also with a common prefix and the rest of each payload a strided view (how the log writes CDR)."""
     rng = np.random.default_rng(3)
     payloads = rng.integers(0, 256, size=(700, 40), dtype=np.uint8)
+    payloads[:, :4] = [0, 1, 0, 0]  # the CDR encapsulation header, common to all messages
     times = np.arange(700, dtype=np.int64) * 1_000_000
     files = []
-    for blockwise in (False, True):
+    for blockwise in (False, True, "prefix"):
         buf = io.BytesIO()
         w = FastMcapWriter(buf, chunk_size=8192)
         w.start()
@@ -136,7 +138,11 @@ def test_message_block_writes_the_bytes_of_single_messages():
         a = w.register_channel("/a", "cdr", sid)
         b = w.register_channel("/b", "cdr", sid)
         for lo in range(0, 700, 100):
-            if blockwise:
+            if blockwise == "prefix":
+                w.add_message_block(
+                    a, times[lo : lo + 100], payloads[lo : lo + 100, 4:], lo, prefix=b"\x00\x01\x00\x00"
+                )
+            elif blockwise:
                 w.add_message_block(a, times[lo : lo + 100], payloads[lo : lo + 100], lo)
             else:
                 for k in range(lo, lo + 100):
@@ -146,6 +152,7 @@ def test_message_block_writes_the_bytes_of_single_messages():
             w.add_message(b, log_time=int(times[lo]), data=b"z", publish_time=int(times[lo]), sequence=lo)
         w.finish()
         files.append(buf.getvalue())
+    assert files[0] == files[2]
     assert files[0] == files[1]
     reader = make_reader(io.BytesIO(files[1]), validate_crcs=True)
     got = [(m.sequence, m.data) for _s, c, m in reader.iter_messages(topics=["/a"])]

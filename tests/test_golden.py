@@ -479,8 +479,8 @@ def test_log_messages_equal_plainly_built_messages(tmp_path) -> None:
     written: list[bytes] = []
     log._write = lambda ch, t, data: written.append(data)
     blocks: list[tuple] = []
-    log.writer.add_message_block = lambda ch, times, payloads, seq: blocks.append(
-        (ch, times.copy(), payloads.copy(), seq)
+    log.writer.add_message_block = lambda ch, times, payloads, seq, prefix=b"": blocks.append(
+        (ch, times.copy(), [prefix + bytes(row) for row in payloads], seq)
     )
     for name in system.order:
         log.add_component(comps[name], internals(comps[name], name) if name in ("outer", "inner") else None)
