@@ -62,8 +62,12 @@ def vehicle_layout(comp: Component, names: list[str]) -> tuple[cdr.CdrLayout, st
     return lay, f"quadfleet/msg/{_camel(type(comp).__name__)}Vehicle", head + cdr.ros2msg_text(lay, comments)
 
 
-#: staged messages per topic before they go to the writer as one block (~0.26 s of a 1 ms run)
-STAGE_ROWS = 256
+#: staged messages per topic before they go to the writer as one block (~1 s of a 1 ms run). Measured
+#: (30 s paper-sim1 runs, in-process, interleaved, best of 4): 256 rows 0.724 s, 512 0.668 s, 1024 0.593 s,
+#: 2048 0.641 s, 4096 0.689 s (fewer writer calls against tables that leave the CPU caches)
+STAGE_ROWS = 1024
+#: uncompressed size at which the writer closes a chunk
+CHUNK_BYTES = 1024 * 1024
 #: zstd level of the log's chunks. Measured on the chunks of a 20 s paper-sim1 log (93 MB, one idle core,
 #: best of 3): level 1 2.98:1 at 644 MB/s, -3 2.74:1 at 1388 MB/s, -5 2.58:1 at 1456 MB/s. -3: the log
 #: ~9 % larger, compressing it half the CPU (what a Monte Carlo study on busy cores pays). Readers need
@@ -81,13 +85,14 @@ class _StagedTopic:
     :meth:`FastMcapWriter.add_message_block` (one packed record array per block).
     """
 
-    def __init__(self, channel: int, lay: cdr.CdrLayout, sources: dict[str, np.ndarray], rows: int = STAGE_ROWS):
+    def __init__(self, channel: int, lay: cdr.CdrLayout, sources: dict[str, np.ndarray], rows: int | None = None):
         if lay.size % 8 or any(np.dtype(f.dtype).itemsize != 8 for f in lay.fields):
             raise ValueError("staged CDR topics hold 8-byte fields only (float64, int64)")
         self.channel = channel
         self.layout = lay
         if not (lay.fields and lay.fields[0].name == "t" and lay.fields[0].offset == 0):
             raise ValueError("a staged CDR topic starts with its time field 't'")
+        rows = STAGE_ROWS if rows is None else rows
         self.stage = np.zeros((rows, lay.size // 8))
         self.stage_int = self.stage.view(np.int64)
         self.rows = rows
@@ -440,7 +445,7 @@ class RunLog:
     def __init__(self, path: str | Path, scenario_toml: str, software: dict[str, str]):
         self.path = Path(path)
         self._fh: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        self.writer = FastMcapWriter(self._fh, chunk_size=1024 * 1024, compression_level=ZSTD_LEVEL)
+        self.writer = FastMcapWriter(self._fh, chunk_size=CHUNK_BYTES, compression_level=ZSTD_LEVEL)
         self.writer.start(profile="", library="quadfleet")
         self.writer.add_metadata("scenario", {"toml": scenario_toml})
         self.writer.add_metadata("software", dict(software))

@@ -55,8 +55,8 @@ def _assert_same(runs) -> None:
 
 
 def test_paper_sim1_log_is_the_masters_bit_for_bit(tmp_path, monkeypatch):
-    """1.2 s: the repulsion band of followers 1 and 6, five staging-table flushes, 24 scene updates."""
-    runs = _both(tmp_path, monkeypatch, ["duration=1.2"])
+    """2.2 s: the repulsion band of followers 1 and 6, two full staging tables, 44 scene updates."""
+    runs = _both(tmp_path, monkeypatch, ["duration=2.2"])
     _assert_same(runs)
     topics = {m[0] for m in runs[1][1][0]}
     assert {"/signals/outer", "/signals/plant", "/vehicles/3/inner", "/scene", "/tf"} <= topics
