@@ -55,17 +55,19 @@ class FastMcapWriter:
     """Write an MCAP file: ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata``,
     ``finish``. Schemas and channels are written before the first chunk and repeated in the summary.
 
-    With ``background`` (the default) full chunks are compressed, check-summed and written by one
-    background thread, in order, while the caller goes on: zstd, ``zlib.crc32`` and the file write
-    release the GIL, and so do the numba kernels of the step loop, so on two cores the ~40 % of a
-    Simulation I run that went into the log's chunks overlaps with the simulation
-    (docs/performance.md). Every other write waits for the queue to drain first, so the file's bytes
-    are those of the synchronous writer (tested). A failure in the thread (e.g. a full disk) is raised
-    by the next call of the writer.
+    With :attr:`background` full chunks are compressed, check-summed and written by one background
+    thread, in order, while the caller goes on. That pays only when the caller leaves the GIL free:
+    zstd, ``zlib.crc32`` and the file write release it, and so does the compiled step loop (a 30 s
+    paper-sim1 run 0.734 s against 0.846 s synchronous), while a Python-bound caller loses to the
+    switching (FTC on the master 0.969 s against 0.591 s; FMUs 1.549 s against 1.288 s; in-process,
+    interleaved, best of 3-4; docs/performance.md). Off by default; the runner turns it on for the
+    compiled loop. Every other write waits for the queue to drain first, so the file's bytes are
+    those of the synchronous writer (tested). A failure in the thread (e.g. a full disk) is raised by
+    the next call of the writer.
     """
 
     def __init__(
-        self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 1, background: bool = True
+        self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 1, background: bool = False
     ):
         self._out = stream
         self._pos = 0
@@ -104,6 +106,17 @@ class FastMcapWriter:
                 self._error = exc
             finally:
                 q.task_done()
+
+    @property
+    def background(self) -> bool:
+        """Whether full chunks go to the background thread (settable at any time; off drains the queue)."""
+        return self._background
+
+    @background.setter
+    def background(self, on: bool) -> None:
+        if not on:
+            self._drain()
+        self._background = bool(on)
 
     def _drain(self) -> None:
         """Wait until every queued chunk is in the file; raise the background thread's failure, if any."""

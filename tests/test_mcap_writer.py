@@ -93,6 +93,26 @@ def test_background_chunks_give_the_synchronous_bytes(chunk_size):
     assert _write(chunk_size, background=True) == _write(chunk_size, background=False)
 
 
+def test_switching_the_background_thread_mid_file_changes_no_byte():
+    buf = io.BytesIO()
+    w = FastMcapWriter(buf, chunk_size=300)
+    w.start(library="test")
+    ch = w.register_channel("/a", "json", w.register_schema("a.A", "jsonschema", b"{}"))
+    for i in range(3000):
+        if i % 700 == 0:
+            w.background = not w.background
+        w.add_message(ch, log_time=i, data=b'{"i": %d}' % i, publish_time=i, sequence=i)
+    w.finish()
+    ref = io.BytesIO()
+    r = FastMcapWriter(ref, chunk_size=300)
+    r.start(library="test")
+    ch = r.register_channel("/a", "json", r.register_schema("a.A", "jsonschema", b"{}"))
+    for i in range(3000):
+        r.add_message(ch, log_time=i, data=b'{"i": %d}' % i, publish_time=i, sequence=i)
+    r.finish()
+    assert buf.getvalue() == ref.getvalue()
+
+
 class _FailingStream(io.BytesIO):
     """A stream whose writes fail after ``limit`` bytes (a full disk)."""
 
@@ -107,7 +127,7 @@ class _FailingStream(io.BytesIO):
 
 
 def test_a_failure_in_the_background_thread_reaches_the_caller():
-    w = FastMcapWriter(_FailingStream(2000), chunk_size=256)
+    w = FastMcapWriter(_FailingStream(2000), chunk_size=256, background=True)
     w.start(library="test")
     ch = w.register_channel("/a", "json", w.register_schema("a.A", "jsonschema", b"{}"))
     with pytest.raises(OSError, match="No space left"):
