@@ -32,6 +32,31 @@ PLANT_FAILED = 4  # the plant's health check failed in this step (its outputs ar
 
 
 @_jit
+def stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+    """The run log's rows of the step ``[t, t + h]``: :data:`FULL` when a staging table filled up, else 0.
+
+    Each staged topic ``i`` whose label time (``t``, or ``t + h`` where ``end_label``) is a multiple of
+    ``every[i]`` steps takes row ``counts[i]`` of ``stages[i]``: column ``c`` of it is the label time
+    (``g_block < 0``) or ``blocks[g_block][g_word]`` over ``g_ptr[i] : g_ptr[i + 1]`` (every output as
+    8-byte words): what the runner's Python staging (``mcap_log._StagedTopic``) writes, one value
+    copied once. Used by :func:`run_block` and, once per step, by the master path (``cosim.staging``).
+    """
+    flags = 0
+    for i in range(len(counts)):
+        label = t + h if end_label[i] else t
+        if int(np.rint(label / h)) % every[i] != 0:
+            continue
+        row = stages[i][counts[i]]
+        for c in range(g_ptr[i], g_ptr[i + 1]):
+            b = g_block[c]
+            row[c - g_ptr[i]] = label if b < 0 else blocks[b][g_word[c]]
+        counts[i] += 1
+        if counts[i] == stages[i].shape[0]:
+            flags |= FULL
+    return flags
+
+
+@_jit
 def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args, inner_branch,
               plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny,
               stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):  # fmt: skip
@@ -39,10 +64,7 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
 
     Per step, for each role in ``order``: its incoming transfers ``copy_dst[c][:] = copy_src[c]`` for
     ``c`` in ``copy_ptr[role] : copy_ptr[role + 1]`` (the master's copy plan, flattened views), then its
-    kernel. Then each staged log topic ``i`` whose label time (``t``, or ``t + h`` where ``end_label``)
-    is a multiple of ``every[i]`` steps takes one row: column ``c`` of it is the label time
-    (``g_block < 0``) or ``blocks[g_block][g_word]`` over ``g_ptr[i] : g_ptr[i + 1]`` (every output as
-    8-byte words: the runner's staging, one value copied once). Then the safety monitor's movement bound
+    kernel. Then the log rows (:func:`stage_step`) and the safety monitor's movement bound
     (``SafetyMonitor.check`` without its exact part).
 
     Returns ``(k, flags, substep)``: the next step to run, the flags of step ``k - 1`` (0 when
@@ -65,18 +87,7 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
                     return k, PLANT_FAILED, failed
             else:
                 leader_outputs(t + h, *leader_args)
-        flags = 0
-        for i in range(len(counts)):
-            label = t + h if end_label[i] else t
-            if int(np.rint(label / h)) % every[i] != 0:
-                continue
-            row = stages[i][counts[i]]
-            for c in range(g_ptr[i], g_ptr[i + 1]):
-                b = g_block[c]
-                row[c - g_ptr[i]] = label if b < 0 else blocks[b][g_word[c]]
-            counts[i] += 1
-            if counts[i] == stages[i].shape[0]:
-                flags |= FULL
+        flags = stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
         moved2 = 0.0
         n = mon_p.shape[0]
         if mon_sum_bound:

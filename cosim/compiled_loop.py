@@ -44,19 +44,10 @@ def loop_mode() -> str:
     return mode
 
 
-def _address(a: np.ndarray) -> int:
-    return a.__array_interface__["data"][0]
-
-
-def _words(a: np.ndarray) -> np.ndarray:
-    """A flat float64 view of a C-contiguous 8-byte array (int64 values as their bit patterns)."""
-    return a.reshape(-1).view(np.float64)
-
-
 class CompiledLoop:
     """The ``run_block`` arguments of one prepared run, and the Python work between calls."""
 
-    def __init__(self, system, master, log, monitor, log_every: int, vehicle_every: int, loop_module: ModuleType):
+    def __init__(self, system, master, log, monitor, staging, loop_module: ModuleType):
         self.master = master
         self.log = log
         self.monitor = monitor
@@ -93,31 +84,7 @@ class CompiledLoop:
         consts = np.array(leader._constants, dtype=float)
         self.leader_args = (consts, lo["leader_position"], lo["leader_velocity"], lo["leader_acceleration"])
         self.inner_branch = inner.outputs["branch"]
-        # the log's staging tables and where each of their columns comes from
-        blocks = [a for n in ROLES for a in comps[n].outputs.values()]
-        self.blocks = tuple(_words(a) for a in blocks)
-        self.topics = [topic for _kind, _name, topic in log.staged_topics()]
-        g_block, g_word, g_ptr, every, end = [], [], [0], [], []
-        for kind, name, topic in log.staged_topics():
-            for _is_int, _a, _b, srcs in topic.spans:
-                for s in srcs:
-                    if s is topic.time:
-                        g_block.append(-1)
-                        g_word.append(0)
-                        continue
-                    bi = next(i for i, a in enumerate(blocks) if np.shares_memory(a, s))
-                    offset = (_address(s) - _address(blocks[bi])) // 8
-                    g_block.extend([bi] * s.size)
-                    g_word.extend(range(offset, offset + s.size))
-            g_ptr.append(len(g_block))
-            if g_ptr[-1] - g_ptr[-2] != topic.stage.shape[1]:
-                raise ValueError(f"staged topic of '{name}' has {topic.stage.shape[1]} words, mapped {len(g_block)}")
-            every.append(log_every if kind == "signals" else vehicle_every)
-            end.append(getattr(comps[name], "OUTPUTS_AT", "start") == "end")
-        self.stages = tuple(topic.stage for topic in self.topics)
-        self.counts = np.zeros(len(self.topics), dtype=np.int64)
-        ints = (np.array(a, dtype=np.int64) for a in (g_block, g_word, g_ptr, every))
-        self.gather = (*ints, np.array(end, dtype=bool))
+        self.staging = staging
         self.margins = np.zeros(2)
 
     def run(
@@ -143,16 +110,12 @@ class CompiledLoop:
             stop = min(n_steps, (k // scene_every + 1) * scene_every)
             if progress is not None:
                 stop = min(stop, (k // progress_every + 1) * progress_every)
-            for i, topic in enumerate(self.topics):
-                self.counts[i] = topic.count
             self.margins[0], self.margins[1] = monitor.obstacle_margin, monitor.pair_margin
             k_new, flags, substep = self.block(
                 k, stop, t0, h, self.order, *self.copy, self.outer_args, self.inner_args, self.inner_branch,
                 self.plant_args, self.leader_args, p, monitor._ref, self.margins, monitor._sum_bound,
-                MONITOR_SLACK, MONITOR_TINY, self.stages, self.counts, *self.gather, self.blocks,
+                MONITOR_SLACK, MONITOR_TINY, *self.staging.args,
             )  # fmt: skip
-            for i, topic in enumerate(self.topics):
-                topic.count = int(self.counts[i])
             if flags & plant_failed:
                 self._stepped_until(k_new, before_plant=True)
                 plant = self.plant
@@ -189,14 +152,17 @@ class CompiledLoop:
                 self.comps[name].time = t + h
 
 
-def prepare(system, master, log, monitor, log_every: int, vehicle_every: int) -> tuple[CompiledLoop | None, str]:
+def prepare(system, master, log, monitor, staging) -> tuple[CompiledLoop | None, str]:
     """(the loop, ``"compiled"``) when this run may take it, else (None, ``"master: <reason>"``).
 
-    Call after ``master.initialize`` and the first log rows. A ScenarioError when
+    Call after ``master.initialize`` and the first log rows, with the run's compiled log staging
+    (``cosim.staging``; None: the Python staging, which the loop cannot use). A ScenarioError when
     ``QUADFLEET_STEP_LOOP=compiled`` and the run is not covered.
     """
     mode = loop_mode()
     reason = "QUADFLEET_STEP_LOOP=master" if mode == "master" else _not_covered(system, master, monitor)
+    if reason is None and staging is None:
+        reason = "the log staging is not compiled"
     module = None
     if reason is None:
         try:
@@ -207,7 +173,7 @@ def prepare(system, master, log, monitor, log_every: int, vehicle_every: int) ->
         if mode == "compiled":
             raise ScenarioError(ENV, mode, f"this run cannot take the compiled loop: {reason}")
         return None, f"master: {reason}"
-    return CompiledLoop(system, master, log, monitor, log_every, vehicle_every, module), "compiled"
+    return CompiledLoop(system, master, log, monitor, staging, module), "compiled"
 
 
 def _not_covered(system, master, monitor) -> str | None:

@@ -455,6 +455,8 @@ class RunLog:
         self._vehicle_msgs: dict[str, list[_StagedTopic]] = {}
         self._staged: list[_StagedTopic] = []
         self._full = False  # some staged topic is full: written at the end of the step
+        #: the compiled staging (cosim.staging) holding the topics' row counts while attached
+        self.compiled_staging = None
         self._seq = 0
         self._event_ch = self._channel("/events", EVENT_SCHEMA)
         self._scene_ch: int | None = None
@@ -516,9 +518,14 @@ class RunLog:
 
     def write_staged(self) -> None:
         """Write every staged topic's messages (the end of a step with a full table, the end of the run)."""
+        staging = self.compiled_staging
+        if staging is not None:
+            staging.pull()
         for topic in self._staged:
             topic.flush(self.writer)
         self._full = False
+        if staging is not None:
+            staging.push()
 
     # --- per-step logging ---------------------------------------------------------------------------
     def log_signals(self, name: str, t: float) -> None:

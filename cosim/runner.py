@@ -20,7 +20,7 @@ import numpy as np
 
 import quadfleet
 from quadfleet.components import jit
-from quadfleet.cosim import compiled_loop
+from quadfleet.cosim import compiled_loop, staging
 from quadfleet.cosim.builder import build_system, internals, resolved_scenario
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.mcap_log import RunLog
@@ -336,7 +336,11 @@ def run_scenario(
         monitor.check(0.0, plant.outputs["position"])
         progress_every = max(1, n_steps // 200)
 
-        def after_step(k: int, due: list[str]) -> None:
+        staged = staging.compiled_staging(log, system, master, log_every, vehicle_every)
+        if staged is not None:
+            staged.attach(log)
+
+        def stage_in_python(due: list[str]) -> None:
             for name in due:
                 if name in hidden:
                     continue
@@ -348,6 +352,13 @@ def run_scenario(
                 if idx % vehicle_every == 0 and name in ("outer", "inner"):
                     log.log_vehicles(comps[name], label)
             log.end_step()
+
+        def after_step(k: int, due: list[str]) -> None:
+            if staged is not None:  # every component steps at every point: one kernel call stages the step
+                if staged.stage(master.t0 + (k - 1) * h, h):
+                    log.write_staged()
+            else:
+                stage_in_python(due)
             t = k * h
             monitor.check(t, plant.outputs["position"])
             if k % scene_every == 0:
@@ -361,7 +372,7 @@ def run_scenario(
             if progress is not None and (k % progress_every == 0 or k == n_steps):
                 progress(k, n_steps)
 
-        loop, step_loop = compiled_loop.prepare(system, master, log, monitor, log_every, vehicle_every)
+        loop, step_loop = compiled_loop.prepare(system, master, log, monitor, staged)
         extra["step_loop"] = step_loop
 
         def scene_at(t: float) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import pytest
 from mcap.reader import make_reader
 
+from quadfleet.cosim import staging
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.loader import load_scenario
@@ -101,3 +102,28 @@ def test_a_bad_setting_names_the_variable(tmp_path, monkeypatch):
     sc = load_scenario("paper-sim1", ["duration=0.01"])
     with pytest.raises(ScenarioError, match="QUADFLEET_STEP_LOOP"):
         run_scenario(sc, tmp_path / "x.mcap", handle_signals=False)
+
+
+@pytest.mark.parametrize(
+    "overrides", [["method=ftc"], ["method=ccfc"], ['timing.scheme="jacobi"', "log.vehicle_every=3"]]
+)
+def test_the_compiled_staging_of_the_master_path_writes_the_python_bytes(tmp_path, monkeypatch, overrides):
+    """Master-path runs stage each step in one kernel call (cosim/staging.py): the bytes of the Python staging."""
+    monkeypatch.setenv("QUADFLEET_STEP_LOOP", "master")
+    sc = load_scenario("paper-sim1", ["duration=1.1", *overrides])
+    run_scenario(sc, tmp_path / "kernel.mcap", handle_signals=False)
+    monkeypatch.setattr(staging, "compiled_staging", lambda *args: None)
+    run_scenario(sc, tmp_path / "python.mcap", handle_signals=False)
+    assert (tmp_path / "kernel.mcap").read_bytes() == (tmp_path / "python.mcap").read_bytes()
+
+
+def test_multi_rate_runs_stage_in_python(tmp_path, monkeypatch):
+    from quadfleet.cosim.builder import build_system
+    from quadfleet.cosim.master import Master
+    from quadfleet.cosim.mcap_log import RunLog
+
+    sc = load_scenario("paper-sim1", ["duration=0.01", "timing.rates.outer=2"])
+    system = build_system(sc)
+    log = RunLog(tmp_path / "x.mcap", "", {})
+    assert staging.compiled_staging(log, system, Master(system), 1, 10) is None
+    log.finish("completed", "", 0.0)

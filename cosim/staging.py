@@ -1,0 +1,106 @@
+"""The run log's per-step staging in one numba call (``jit_loop.stage_step``) instead of a few numpy calls
+per topic.
+
+The runner stages every per-step message (``/signals/*``, ``/vehicles/*``) into the staging tables of
+``mcap_log._StagedTopic``: in Python that is ~16 small numpy copies per step (~15 µs at N = 6). A
+:class:`CompiledStaging` maps every column of every table to the output word it copies (the topics'
+sources are views of the components' output arrays) and does the whole step's staging in one kernel
+call, into the same tables, with the same bytes (tests/test_compiled_loop.py): the master path calls
+:meth:`stage` once per step; the compiled loop calls the kernel inside its own loop.
+
+:func:`compiled_staging` returns one where it applies: the numba kernels are on, every component
+steps at every communication point (the labels and the due topics of a step are then fixed), and
+every source is a contiguous 8-byte output array. Otherwise None, and the runner stages in Python.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+
+import numpy as np
+
+from quadfleet.components import jit
+
+
+def _address(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]
+
+
+def _words(a: np.ndarray) -> np.ndarray:
+    """A flat float64 view of a C-contiguous 8-byte array (int64 values as their bit patterns)."""
+    return a.reshape(-1).view(np.float64)
+
+
+class CompiledStaging:
+    """The ``stage_step`` arguments for a run's staged topics, and the counts shared with the topics.
+
+    While attached (:meth:`attach`) the kernel's ``counts`` array is the topics' row counts: the log
+    pulls them into the topics before it writes the tables and pushes the reset counts back after.
+    """
+
+    def __init__(self, log, comps: dict, log_every: int, vehicle_every: int, module: ModuleType):
+        self.kernel = module.stage_step
+        self.full_flag = module.FULL
+        self.topics = [topic for _kind, _name, topic in log.staged_topics()]
+        names = list(dict.fromkeys(name for _kind, name, _topic in log.staged_topics()))
+        blocks = [a for n in names for a in comps[n].outputs.values()]
+        for a in blocks:
+            if a.dtype.itemsize != 8 or not a.flags.c_contiguous:
+                raise ValueError("an output that is not a contiguous 8-byte array")
+        g_block, g_word, g_ptr, every, end = [], [], [0], [], []
+        for kind, name, topic in log.staged_topics():
+            for _is_int, _a, _b, srcs in topic.spans:
+                for s in srcs:
+                    if s is topic.time:
+                        g_block.append(-1)
+                        g_word.append(0)
+                        continue
+                    bi = next((i for i, a in enumerate(blocks) if np.shares_memory(a, s)), None)
+                    if bi is None or not s.flags.c_contiguous:
+                        raise ValueError(f"a source of '{name}' outside its outputs")
+                    offset = (_address(s) - _address(blocks[bi])) // 8
+                    g_block.extend([bi] * s.size)
+                    g_word.extend(range(offset, offset + s.size))
+            g_ptr.append(len(g_block))
+            if g_ptr[-1] - g_ptr[-2] != topic.stage.shape[1]:
+                raise ValueError(
+                    f"staged topic of '{name}': {topic.stage.shape[1]} words, mapped {g_ptr[-1] - g_ptr[-2]}"
+                )
+            every.append(log_every if kind == "signals" else vehicle_every)
+            end.append(getattr(comps[name], "OUTPUTS_AT", "start") == "end")
+        self.counts = np.zeros(len(self.topics), dtype=np.int64)
+        ints = (np.array(a, dtype=np.int64) for a in (g_block, g_word, g_ptr, every))
+        #: the kernel's arguments after (t, h)
+        self.args = (tuple(t.stage for t in self.topics), self.counts, *ints, np.array(end, dtype=bool),
+                     tuple(_words(a) for a in blocks))  # fmt: skip
+
+    def attach(self, log) -> None:
+        """Take over the topics' row counts (the log pulls and pushes them around writing the tables)."""
+        self.push()
+        log.compiled_staging = self
+
+    def push(self) -> None:
+        for i, topic in enumerate(self.topics):
+            self.counts[i] = topic.count
+
+    def pull(self) -> None:
+        for i, topic in enumerate(self.topics):
+            topic.count = int(self.counts[i])
+
+    def stage(self, t: float, h: float) -> bool:
+        """Stage the rows of the step ``[t, t + h]``; True when a table is full (write them now)."""
+        return bool(self.kernel(t, h, *self.args) & self.full_flag)
+
+
+def compiled_staging(log, system, master, log_every: int, vehicle_every: int) -> CompiledStaging | None:
+    """A :class:`CompiledStaging` for this run, or None where the Python staging must do (module docstring)."""
+    if jit.kernels() is None or any(master.rates[n] != 1 for n in system.order):
+        return None
+    try:
+        from quadfleet.components import jit_loop
+    except Exception:  # noqa: BLE001 - numba unable to compile or cache: the Python staging
+        return None
+    try:
+        return CompiledStaging(log, system.components, log_every, vehicle_every, jit_loop)
+    except ValueError:
+        return None
