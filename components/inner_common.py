@@ -162,11 +162,15 @@ class AttitudeTrackingLoop(Component):
         if self._kernels is None:
             self._control()
         else:  # the buffers looked up at every step: an FMU adapter may rebind them after the initialisation
-            i, o = self.inputs, self.outputs
-            self._kernels.tracking_inner_step(
-                i["quaternion"], i["angular_velocity"], i["attitude_desired"], i["rate_desired"],
-                i["rate_desired_dot"], self._k_inertia, self._k_prm, o["torque"], o["attitude_error"],
-            )  # fmt: skip
+            self._kernels.tracking_inner_step(*self.compiled_step_args())
+
+    def compiled_step_args(self) -> tuple:
+        """The arguments of ``jit_kernels.tracking_inner_step`` on the current buffers (also the compiled loop's)."""
+        i, o = self.inputs, self.outputs
+        return (
+            i["quaternion"], i["angular_velocity"], i["attitude_desired"], i["rate_desired"], i["rate_desired_dot"],
+            self._k_inertia, self._k_prm, o["torque"], o["attitude_error"],
+        )  # fmt: skip
 
     def _setup_kernels(self) -> None:
         """Select the kernel when the law is known to it, with its constants: the inertia (contiguous) and the

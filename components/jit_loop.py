@@ -19,9 +19,17 @@ import math
 import numba as nb
 import numpy as np
 
-from quadfleet.components.jit_kernels import inner_step, leader_outputs, outer_step_force, plant_step
+from quadfleet.components.jit_kernels import (
+    consensus_outer_step,
+    inner_step,
+    leader_outputs,
+    outer_step_force,
+    plant_step,
+    tracking_inner_step,
+)
 
 _jit = nb.njit(cache=True, nogil=True)
+_inline = nb.njit(cache=True, nogil=True, inline="always")
 
 #: the roles of the components in ``order`` (the master's Gauss-Seidel order)
 OUTER, INNER, PLANT, LEADER = 0, 1, 2, 3
@@ -56,16 +64,49 @@ def stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, b
     return flags
 
 
+@_inline
+def _copy_in(r, copy_dst, copy_src, copy_ptr):
+    """The master's transfers into role ``r`` (its copy plan, flattened views)."""
+    for c in range(copy_ptr[r], copy_ptr[r + 1]):
+        copy_dst[c][:] = copy_src[c]
+
+
+@_inline
+def _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny):
+    """:data:`MONITOR` when ``SafetyMonitor.check``'s movement bound cannot exclude a crash, else 0."""
+    moved2 = 0.0
+    n = mon_p.shape[0]
+    if mon_sum_bound:
+        for j in range(n):
+            for c in range(3):
+                d = mon_p[j, c] - mon_ref[j, c]
+                moved2 += d * d
+    else:
+        for j in range(n):
+            row2 = 0.0
+            for c in range(3):
+                d = mon_p[j, c] - mon_ref[j, c]
+                row2 += d * d
+            if row2 > moved2 or row2 != row2:
+                moved2 = row2
+    moved = math.sqrt(moved2) * (1.0 + mon_slack) + mon_tiny
+    if not (moved < mon_margins[0] and moved < mon_margins[1]):
+        return MONITOR
+    return 0
+
+
 @_jit
 def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args, inner_branch,
               plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny,
               stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):  # fmt: skip
-    """Steps ``k0, k0 + 1, ...`` (times ``t0 + k h``) until ``k_stop`` or a step that raises a flag.
+    """Steps ``k0, k0 + 1, ...`` (times ``t0 + k h``) of the AFTNTSC system until ``k_stop`` or a step
+    that raises a flag.
 
     Per step, for each role in ``order``: its incoming transfers ``copy_dst[c][:] = copy_src[c]`` for
     ``c`` in ``copy_ptr[role] : copy_ptr[role + 1]`` (the master's copy plan, flattened views), then its
-    kernel. Then the log rows (:func:`stage_step`) and the safety monitor's movement bound
-    (``SafetyMonitor.check`` without its exact part).
+    kernel (``outer_step_force``, ``inner_step``, ``plant_step``, ``leader_outputs``). Then the log rows
+    (:func:`stage_step`) and the safety monitor's movement bound (``SafetyMonitor.check`` without its
+    exact part).
 
     Returns ``(k, flags, substep)``: the next step to run, the flags of step ``k - 1`` (0 when
     ``k_stop`` was reached without one) and, with ``PLANT_FAILED``, the failing plant sub-step (then
@@ -74,8 +115,7 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
     for k in range(k0, k_stop):
         t = t0 + k * h
         for r in order:
-            for c in range(copy_ptr[r], copy_ptr[r + 1]):
-                copy_dst[c][:] = copy_src[c]
+            _copy_in(r, copy_dst, copy_src, copy_ptr)
             if r == OUTER:
                 outer_step_force(*outer_args)
             elif r == INNER:
@@ -88,24 +128,35 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
             else:
                 leader_outputs(t + h, *leader_args)
         flags = stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
-        moved2 = 0.0
-        n = mon_p.shape[0]
-        if mon_sum_bound:
-            for j in range(n):
-                for c in range(3):
-                    d = mon_p[j, c] - mon_ref[j, c]
-                    moved2 += d * d
-        else:
-            for j in range(n):
-                row2 = 0.0
-                for c in range(3):
-                    d = mon_p[j, c] - mon_ref[j, c]
-                    row2 += d * d
-                if row2 > moved2 or row2 != row2:
-                    moved2 = row2
-        moved = math.sqrt(moved2) * (1.0 + mon_slack) + mon_tiny
-        if not (moved < mon_margins[0] and moved < mon_margins[1]):
-            flags |= MONITOR
+        flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
+        if flags:
+            return k + 1, flags, -1
+    return k_stop, 0, -1
+
+
+@_jit
+def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args,
+                        inner_branch, plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound,
+                        mon_slack, mon_tiny, stages, counts, g_block, g_word, g_ptr, every, end_label,
+                        blocks):  # fmt: skip
+    """:func:`run_block` for the CCFC and FTC baselines: ``consensus_outer_step`` and
+    ``tracking_inner_step`` (whose ``branch`` output stays 0) in place of the AFTNTSC kernels."""
+    for k in range(k0, k_stop):
+        t = t0 + k * h
+        for r in order:
+            _copy_in(r, copy_dst, copy_src, copy_ptr)
+            if r == OUTER:
+                consensus_outer_step(*outer_args)  # 0: every link is up (the loop covers no link model)
+            elif r == INNER:
+                tracking_inner_step(*inner_args)
+            elif r == PLANT:
+                failed = plant_step(t, h, *plant_args)
+                if failed >= 0:
+                    return k, PLANT_FAILED, failed
+            else:
+                leader_outputs(t + h, *leader_args)
+        flags = stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
         if flags:
             return k + 1, flags, -1
     return k_stop, 0, -1

@@ -1053,16 +1053,23 @@ class ConsensusOuterLoop(Component):
         ``neighbours.VerletLists`` from there (a superset of the pairs within R_c: the same non-zero terms
         in the same order as a loop over all pairs; docs/scaling.md).
         """
+        if self._kernels.consensus_outer_step(*self.compiled_step_args()):
+            return False
+        self._setup.links_changed = False  # as OuterSetup.apply_links with every link up
+        return True
+
+    def compiled_step_args(self) -> tuple:
+        """The arguments of ``jit_kernels.consensus_outer_step`` on the current buffers and graph.
+
+        Shared with the compiled loop (``jit_loop``), which keeps the tuple while the graph is constant
+        (fewer than ``SPARSE_MIN_AGENTS`` followers, every link up).
+        """
         i, o = self.inputs, self.outputs
         nb = self._k_pairs if self._k_lists is None else self._k_lists.lists(i["position"])
         _, H_ptr, H_idx, H_val, fleet = self._kernel_graph()
-        status = self._kernels.consensus_outer_step(
+        return (
             i["position"], i["velocity"], i["leader_position"], i["leader_velocity"], i["leader_acceleration"],
             i["link_active"], i["leader_link_active"], H_ptr, H_idx, H_val, *nb, self._k_pair_w, fleet,
             self._k_obstacles, self._k_prm, o["thrust_vector"], o["thrust"], o["avoidance"], o["branch"],
             o.get("sliding", self._k_no_sliding),
         )  # fmt: skip
-        if status:
-            return False
-        self._setup.links_changed = False  # as OuterSetup.apply_links with every link up
-        return True

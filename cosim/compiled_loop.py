@@ -1,15 +1,16 @@
 """The compiled time loop in the runner's place: when a run may take it, and running it.
 
 ``QUADFLEET_STEP_LOOP`` (read per run): ``auto`` (default) takes the compiled loop
-(:func:`quadfleet.components.jit_loop.run_block`) when the system is one it covers and the master
+(:mod:`quadfleet.components.jit_loop`) when the system is one it covers and the master
 otherwise; ``master`` always the master; ``compiled`` the compiled loop or a ScenarioError naming why
 not. The log's final ``run`` metadata say which loop ran (key ``step_loop``: ``compiled`` or
 ``master: <reason>``).
 
-Covered: the four native components of the AFTNTSC system (outer, inner, plant, leader) on the numba
-kernels of the package itself, Gauss-Seidel with every rate 1 (any order), actuation "force", every
-link up with no link-failure model, no sensor or actuator faults, no hold, no Verlet lists (fewer than
-``SPARSE_MIN_AGENTS`` followers), and a leader whose libm sines are numpy's. Everything else runs on
+Covered: the four native components (outer, inner, plant, leader) of the AFTNTSC, CCFC or FTC
+system (``run_block``, ``run_block_consensus``) on the numba kernels of the package itself,
+Gauss-Seidel with every rate 1 (any order), actuation "force", every link up with no link-failure
+model, no sensor or actuator faults, no hold, no Verlet lists (fewer than ``SPARSE_MIN_AGENTS``
+followers), and a leader whose libm sines are numpy's. Everything else runs on
 the master, unchanged. Both give the same log bit for bit (tests/test_compiled_loop.py): the loop
 calls the same kernels on the same buffers with the arguments the components give, and stages the
 log rows into the runner's own staging tables.
@@ -51,9 +52,10 @@ class CompiledLoop:
         self.master = master
         self.log = log
         self.monitor = monitor
-        self.block = loop_module.run_block
-        self.flags = (loop_module.FULL, loop_module.MONITOR, loop_module.PLANT_FAILED)
         comps = system.components
+        aftntsc = _method(comps) == "aftntsc"
+        self.block = loop_module.run_block if aftntsc else loop_module.run_block_consensus
+        self.flags = (loop_module.FULL, loop_module.MONITOR, loop_module.PLANT_FAILED)
         self.comps = comps
         self.plant = comps["plant"]
         self.h = float(system.step)
@@ -71,14 +73,19 @@ class CompiledLoop:
         self.copy = (tuple(dst), tuple(src), np.array(ptr, dtype=np.int64))
         # the components' kernel arguments on their own state arrays (replaced once here, then in place)
         outer, inner, leader = comps["outer"], comps["inner"], comps["leader"]
-        outer.y, outer.n_gain, outer.sigma, outer.f_bar = (
-            np.array(v, dtype=float) for v in (outer.y, outer.n_gain, outer.sigma, outer.f_bar)
-        )
-        self.outer_args = outer.compiled_step_args(h, outer.y, outer.n_gain, outer.sigma, outer.f_bar)
-        inner._a, inner._s, inner._b, inner._gbar = (
-            np.array(v, dtype=float) for v in (inner._a, inner._s, inner._b, inner._gbar)
-        )
-        self.inner_args = inner.compiled_step_args(h, inner._a, inner._s, inner._b, inner._gbar)
+        if aftntsc:
+            outer.y, outer.n_gain, outer.sigma, outer.f_bar = (
+                np.array(v, dtype=float) for v in (outer.y, outer.n_gain, outer.sigma, outer.f_bar)
+            )
+            self.outer_args = outer.compiled_step_args(h, outer.y, outer.n_gain, outer.sigma, outer.f_bar)
+            inner._a, inner._s, inner._b, inner._gbar = (
+                np.array(v, dtype=float) for v in (inner._a, inner._s, inner._b, inner._gbar)
+            )
+            self.inner_args = inner.compiled_step_args(h, inner._a, inner._s, inner._b, inner._gbar)
+        else:  # memoryless baselines: the buffers and the fixed graph
+            self.outer_args = outer.compiled_step_args()
+            self.inner_args = inner.compiled_step_args()
+            outer._setup.links_changed = False  # what each of their kernel steps leaves (every link up)
         self.plant_args = self.plant.compiled_step_args()
         lo = leader.outputs
         consts = np.array(leader._constants, dtype=float)
@@ -176,11 +183,24 @@ def prepare(system, master, log, monitor, staging) -> tuple[CompiledLoop | None,
     return CompiledLoop(system, master, log, monitor, staging, module), "compiled"
 
 
+def _method(comps: dict) -> str | None:
+    """``aftntsc`` or ``consensus`` (CCFC, FTC) by the classes of the outer and inner loop; None: neither."""
+    from quadfleet.components.ccfc import InnerPd, OuterCcfc
+    from quadfleet.components.ftc import InnerFtc, OuterFtc
+    from quadfleet.components.inner_aftntsc import InnerAftntsc
+    from quadfleet.components.outer_aftntsc import OuterAftntsc
+
+    pair = (type(comps.get("outer")), type(comps.get("inner")))
+    if pair == (OuterAftntsc, InnerAftntsc):
+        return "aftntsc"
+    if pair in ((OuterCcfc, InnerPd), (OuterFtc, InnerFtc)):
+        return "consensus"
+    return None
+
+
 def _not_covered(system, master, monitor) -> str | None:
     """Why the compiled loop does not cover this system (None: it does)."""
-    from quadfleet.components.inner_aftntsc import InnerAftntsc
     from quadfleet.components.leader import LeaderReference
-    from quadfleet.components.outer_aftntsc import OuterAftntsc
     from quadfleet.components.outer_common import SPARSE_MIN_AGENTS
     from quadfleet.components.plant import QuadrotorPlant
 
@@ -194,8 +214,10 @@ def _not_covered(system, master, monitor) -> str | None:
     comps = system.components
     if sorted(comps) != sorted(ROLES):
         return f"components {sorted(set(comps) - set(ROLES))} beyond outer, inner, plant, leader"
-    classes = {"outer": OuterAftntsc, "inner": InnerAftntsc, "plant": QuadrotorPlant, "leader": LeaderReference}
-    for role, cls in classes.items():
+    method = _method(comps)
+    if method is None:
+        return f"outer and inner loops {type(comps['outer']).__name__}, {type(comps['inner']).__name__}"
+    for role, cls in (("plant", QuadrotorPlant), ("leader", LeaderReference)):
         if type(comps[role]) is not cls:
             return f"{role} is {type(comps[role]).__name__}, not the native {cls.__name__}"
     if system.scheme != "gauss-seidel":
@@ -206,12 +228,14 @@ def _not_covered(system, master, monitor) -> str | None:
     h = float(system.step)
     if outer._kernels is None or inner._kernels is None or plant._kernels is None:
         return "a component on the numpy path"
+    if getattr(outer, "_k_lists", None) is not None:
+        return f"{outer._setup.n} followers (neighbour lists)"
     if outer._command.shaper is not None:
         return "actuation thrust (the command shaper runs on numpy)"
     if outer._hold is not None:
         return "on_link_failure = hold"
     s = outer._setup
-    if s.n >= SPARSE_MIN_AGENTS or outer._k_lists is not None:
+    if s.n >= SPARSE_MIN_AGENTS:
         return f"{s.n} followers (neighbour lists)"
     if not s.links_nominal or s.isolated is not None:
         return "a link is down"
@@ -219,7 +243,7 @@ def _not_covered(system, master, monitor) -> str | None:
         arr = outer.inputs[port]
         if any(np.shares_memory(d, arr) for d, _s, _same in master.transfers["outer"]) or not np.all(arr == 1.0):
             return f"outer input {port} is connected"
-    if not h <= outer.params["tau"] or not 0.0 < h < inner._h_max:
+    if method == "aftntsc" and (not h <= outer.params["tau"] or not 0.0 < h < inner._h_max):
         return "step outside the controllers' limits (the master reports it)"
     if not leader._libm:
         return "libm sin/cos differ from numpy's on this platform"

@@ -29,13 +29,13 @@ def _messages(path) -> tuple[list[tuple], dict[str, dict[str, str]]]:
     return msgs, meta
 
 
-def _both(tmp_path, monkeypatch, overrides: list[str]):
+def _both(tmp_path, monkeypatch, overrides: list[str], scenario: str = "paper-sim1"):
     """(master result, compiled result, master log, compiled log, progress calls of each)."""
     out = []
     for mode in ("master", "compiled"):
         monkeypatch.setenv("QUADFLEET_STEP_LOOP", mode)
         calls: list[tuple[int, int]] = []
-        sc = load_scenario("paper-sim1", overrides)
+        sc = load_scenario(scenario, overrides)
         res = run_scenario(sc, tmp_path / f"{mode}.mcap", progress=lambda k, n, calls=calls: calls.append((k, n)),
                            handle_signals=False)  # fmt: skip
         out.append((res, _messages(tmp_path / f"{mode}.mcap"), calls))
@@ -61,6 +61,11 @@ def test_paper_sim1_log_is_the_masters_bit_for_bit(tmp_path, monkeypatch):
     _assert_same(runs)
     topics = {m[0] for m in runs[1][1][0]}
     assert {"/signals/outer", "/signals/plant", "/vehicles/3/inner", "/scene", "/tf"} <= topics
+
+
+@pytest.mark.parametrize("scenario", ["paper-sim1-ftc", "paper-sim1-ccfc"])
+def test_the_baselines_logs_are_the_masters_bit_for_bit(tmp_path, monkeypatch, scenario):
+    _assert_same(_both(tmp_path, monkeypatch, ["duration=1.2"], scenario))
 
 
 def test_other_order_and_log_cadences(tmp_path, monkeypatch):
