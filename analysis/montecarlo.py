@@ -321,7 +321,8 @@ def execute_run(task: RunTask) -> dict[str, Any]:
     t_sim = 0.0
     try:
         try:
-            res = run_scenario(task.scenario, path, progress=None, handle_signals=False)
+            # the study's workers keep the cores busy: a chunk thread per run would only compete with them
+            res = run_scenario(task.scenario, path, progress=None, handle_signals=False, background_log=False)
             rec.update(status=res.status, reason=res.reason, t_end_s=res.t_end, steps=res.steps)
         except Exception as exc:  # the runner finished the log (if it was open) and re-raised
             rec.update(status="error", reason=f"{type(exc).__name__}: {exc}", t_end_s=None, steps=None)

@@ -262,8 +262,14 @@ def run_scenario(
     output: str | Path,
     progress: Callable[[int, int], None] | None = None,
     handle_signals: bool = True,
+    background_log: bool = True,
 ) -> RunResult:
-    """Run a validated scenario and write its MCAP log to ``output``."""
+    """Run a validated scenario and write its MCAP log to ``output``.
+
+    ``background_log``: on the compiled loop, compress and write the log's chunks on a second thread
+    (a free core makes the run ~15 % faster; a Monte Carlo worker, whose siblings use the other cores,
+    passes False).
+    """
     out = check_output_path(Path(output))
     compiled_loop.loop_mode()  # a bad QUADFLEET_STEP_LOOP fails before anything is written
     system = build_system(sc)
@@ -379,7 +385,8 @@ def run_scenario(
             log.log_scene(t, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"])
 
         if loop is not None:
-            log.writer.background = True  # the loop leaves the GIL free for the chunk thread (mcap_writer)
+            # the loop leaves the GIL free for the chunk thread (mcap_writer), unless the caller's cores are busy
+            log.writer.background = background_log
             done = loop.run(n_steps, scene_every, scene_at, progress, progress_every, lambda: stop.signum is not None)
         else:
             done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
