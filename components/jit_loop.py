@@ -39,15 +39,16 @@ MONITOR = 2  # the movement bound cannot exclude a crash: run the exact safety t
 PLANT_FAILED = 4  # the plant's health check failed in this step (its outputs are those before it)
 
 
-@_jit
-def stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+@_inline
+def _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):
     """The run log's rows of the step ``[t, t + h]``: :data:`FULL` when a staging table filled up, else 0.
 
     Each staged topic ``i`` whose label time (``t``, or ``t + h`` where ``end_label``) is a multiple of
     ``every[i]`` steps takes row ``counts[i]`` of ``stages[i]``: column ``c`` of it is the label time
     (``g_block < 0``) or ``blocks[g_block][g_word]`` over ``g_ptr[i] : g_ptr[i + 1]`` (every output as
     8-byte words): what the runner's Python staging (``mcap_log._StagedTopic``) writes, one value
-    copied once. Used by :func:`run_block` and, once per step, by the master path (``cosim.staging``).
+    copied once. Inlined into the block loops (a call would copy the tuples of arrays every step);
+    :func:`stage_step` is the master path's entry point.
     """
     flags = 0
     for i in range(len(counts)):
@@ -62,6 +63,12 @@ def stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, b
         if counts[i] == stages[i].shape[0]:
             flags |= FULL
     return flags
+
+
+@_jit
+def stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+    """:func:`_stage_rows` for the master path (``cosim.staging``): one call per communication step."""
+    return _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
 
 
 @_inline
@@ -105,7 +112,7 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
     Per step, for each role in ``order``: its incoming transfers ``copy_dst[c][:] = copy_src[c]`` for
     ``c`` in ``copy_ptr[role] : copy_ptr[role + 1]`` (the master's copy plan, flattened views), then its
     kernel (``outer_step_force``, ``inner_step``, ``plant_step``, ``leader_outputs``). Then the log rows
-    (:func:`stage_step`) and the safety monitor's movement bound (``SafetyMonitor.check`` without its
+    (:func:`_stage_rows`) and the safety monitor's movement bound (``SafetyMonitor.check`` without its
     exact part).
 
     Returns ``(k, flags, substep)``: the next step to run, the flags of step ``k - 1`` (0 when
@@ -127,7 +134,7 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
                     return k, PLANT_FAILED, failed
             else:
                 leader_outputs(t + h, *leader_args)
-        flags = stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags = _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
         flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
         if flags:
             return k + 1, flags, -1
@@ -155,7 +162,7 @@ def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, 
                     return k, PLANT_FAILED, failed
             else:
                 leader_outputs(t + h, *leader_args)
-        flags = stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags = _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
         flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
         if flags:
             return k + 1, flags, -1

@@ -267,15 +267,17 @@ class FastMcapWriter:
     def _write_chunk(self, raw: bytearray, chunk_index: dict, chunk_start: int, chunk_end: int) -> None:
         """Compress and write one chunk, its message indexes, and remember its chunk index record."""
         comp = self._zstd.compress(raw)
-        body = (
+        head = (
             struct.pack("<QQQI", chunk_start, chunk_end, len(raw), zlib.crc32(raw))
             + _string("zstd")
             + struct.pack("<Q", len(comp))
-            + comp
         )
         chunk_offset = self._pos
-        chunk_rec = _record(OP_CHUNK, body)
-        self._write(chunk_rec)
+        record_length = 9 + len(head) + len(comp)
+        # the record head and the compressed records written one after the other (the bytes of
+        # _record(OP_CHUNK, head + comp) without copying the megabyte twice while holding the GIL)
+        self._write(struct.pack("<BQ", OP_CHUNK, len(head) + len(comp)) + head)
+        self._write(comp)
         index_offsets: dict[int, int] = {}
         index_start = self._pos
         for cid in sorted(chunk_index):
@@ -288,7 +290,7 @@ class FastMcapWriter:
         self._chunk_indexes.append(
             _record(
                 OP_CHUNK_INDEX,
-                struct.pack("<QQQQ", chunk_start, chunk_end, chunk_offset, len(chunk_rec))
+                struct.pack("<QQQQ", chunk_start, chunk_end, chunk_offset, record_length)
                 + struct.pack("<I", len(offsets))
                 + offsets
                 + struct.pack("<Q", index_length)
