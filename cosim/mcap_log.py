@@ -13,6 +13,8 @@ Metadata: ``scenario``, ``software``, ``run`` (the final status, written when th
 from __future__ import annotations
 
 import json
+import queue
+import threading
 from collections import deque
 from pathlib import Path
 from typing import BinaryIO
@@ -66,6 +68,8 @@ def vehicle_layout(comp: Component, names: list[str]) -> tuple[cdr.CdrLayout, st
 #: (30 s paper-sim1 runs, in-process, interleaved, best of 4): 256 rows 0.724 s, 512 0.668 s, 1024 0.593 s,
 #: 2048 0.641 s, 4096 0.689 s (fewer writer calls against tables that leave the CPU caches)
 STAGE_ROWS = 1024
+#: operations the writer thread may have pending before the caller waits (start_writer_thread)
+WRITER_QUEUE = 64
 #: uncompressed size at which the writer closes a chunk
 CHUNK_BYTES = 1024 * 1024
 #: zstd level of the log's chunks. Measured on the chunks of a 20 s paper-sim1 log (93 MB, one idle core,
@@ -95,6 +99,8 @@ class _StagedTopic:
         rows = STAGE_ROWS if rows is None else rows
         self.stage = np.zeros((rows, lay.size // 8))
         self.stage_int = self.stage.view(np.int64)
+        self._tables = [self.stage]
+        self._active = 0
         self.rows = rows
         self.count = 0
         self.sequence = 0
@@ -129,18 +135,38 @@ class _StagedTopic:
         return self.count == self.rows
 
     def flush(self, writer: FastMcapWriter) -> None:
-        """Write the staged messages as one block; their log times are their ``t`` fields in whole ns.
-
-        ``np.rint`` rounds half to even exactly as ``round`` does, so the times are ``_ns(t)``.
-        """
-        m = self.count
-        if not m:
-            return
-        times = np.rint(self.stage[:m, 0] * 1e9).astype(np.int64)
-        payloads = self.stage_int[:m].view(np.uint8)  # the words' bytes, after the CDR header
-        writer.add_message_block(self.channel, times, payloads, self.sequence, prefix=cdr.ENCAPSULATION)
-        self.sequence += m
+        """Write the staged messages as one block and start the table again."""
+        write_block(writer, self.channel, self.stage, self.count, self.sequence)
+        self.sequence += self.count
         self.count = 0
+
+    def take(self) -> tuple[int, np.ndarray, int, int]:
+        """(channel, table, rows, first sequence) of the staged messages, and switch to the other table
+        (:meth:`RunLog.start_writer_thread`: the writer thread writes this one meanwhile)."""
+        job = (self.channel, self.stage, self.count, self.sequence)
+        self.sequence += self.count
+        self.count = 0
+        self._active = 1 - self._active
+        self.stage = self._tables[self._active]
+        self.stage_int = self.stage.view(np.int64)
+        return job
+
+    def add_second_table(self) -> None:
+        """A second staging table, for :meth:`take`."""
+        if len(self._tables) == 1:
+            self._tables.append(np.zeros_like(self.stage))
+
+
+def write_block(writer: FastMcapWriter, channel: int, stage: np.ndarray, m: int, sequence: int) -> None:
+    """Write the first ``m`` rows of a staging table as one block; log times are the ``t`` fields in whole ns.
+
+    ``np.rint`` rounds half to even exactly as ``round`` does, so the times are ``_ns(t)``.
+    """
+    if not m:
+        return
+    times = np.rint(stage[:m, 0] * 1e9).astype(np.int64)
+    payloads = stage[:m].view(np.uint8)  # the words' bytes, after the CDR header
+    writer.add_message_block(channel, times, payloads, sequence, prefix=cdr.ENCAPSULATION)
 
 
 EVENT_SCHEMA = {
@@ -455,6 +481,13 @@ class RunLog:
         self._vehicle_msgs: dict[str, list[_StagedTopic]] = {}
         self._staged: list[_StagedTopic] = []
         self._full = False  # some staged topic is full: written at the end of the step
+        self._ops: queue.Queue | None = None  # the writer thread's work (start_writer_thread)
+        self._op_error: BaseException | None = None
+        self._op_error_raised = False
+        self._table_set = 0  # which of each topic's two staging tables is filling (writer thread)
+        self._tables_free = [threading.Event(), threading.Event()]
+        for ev in self._tables_free:
+            ev.set()
         #: the compiled staging (cosim.staging) holding the topics' row counts while attached
         self.compiled_staging = None
         self._seq = 0
@@ -517,15 +550,81 @@ class RunLog:
         return topic
 
     def write_staged(self) -> None:
-        """Write every staged topic's messages (the end of a step with a full table, the end of the run)."""
+        """Write every staged topic's messages (the end of a step with a full table, the end of the run).
+
+        With the writer thread the tables go to it and staging goes on in the other tables, once the
+        thread has written their previous contents.
+        """
         staging = self.compiled_staging
         if staging is not None:
             staging.pull()
-        for topic in self._staged:
-            topic.flush(self.writer)
+        if self._ops is None:
+            for topic in self._staged:
+                topic.flush(self.writer)
+        else:
+            cur = self._table_set
+            jobs = [topic.take() for topic in self._staged]
+            self._tables_free[cur].clear()
+            self._submit(lambda: self._write_blocks(jobs, cur))
+            self._table_set = 1 - cur
+            self._tables_free[self._table_set].wait()  # their previous contents are in the file
         self._full = False
         if staging is not None:
             staging.push()
+
+    def _write_blocks(self, jobs: list[tuple[int, np.ndarray, int, int]], tables: int) -> None:
+        try:
+            for channel, stage, m, sequence in jobs:
+                write_block(self.writer, channel, stage, m, sequence)
+        finally:
+            self._tables_free[tables].set()
+
+    # --- the writer thread ----------------------------------------------------------------------------
+    def start_writer_thread(self) -> None:
+        """From now on every file write (staged blocks, scene, events, the end) happens on one background
+        thread, in the order of the calls, so the file's bytes are those of the synchronous log (tested).
+
+        Pays when the caller leaves the GIL free most of the time, as the compiled loop does (its numba
+        kernels release it): the log's Python work, zstd and the file writes overlap with the steps. A
+        Python-bound caller would only lose to the thread switching (docs/performance.md).
+        """
+        if self._ops is not None:
+            return
+        for topic in self._staged:
+            topic.add_second_table()
+        self._ops = queue.Queue(maxsize=WRITER_QUEUE)
+        self._thread = threading.Thread(target=self._writer_loop, name="quadfleet-log", daemon=True)
+        self._thread.start()
+
+    def _writer_loop(self) -> None:
+        ops = self._ops
+        while True:
+            op = ops.get()
+            if op is None:
+                return
+            if self._op_error is None:
+                try:
+                    op()
+                except BaseException as exc:  # noqa: BLE001 - raised by the caller's next call
+                    self._op_error = exc
+            if self._op_error is not None:  # nothing more is written: never keep the caller waiting for a table
+                for ev in self._tables_free:
+                    ev.set()
+
+    def _submit(self, op) -> None:
+        """Queue ``op`` for the writer thread; raise its failure once (later calls drop their work)."""
+        if self._op_error is not None:
+            if not self._op_error_raised:
+                self._op_error_raised = True
+                raise self._op_error
+            return
+        self._ops.put(op)
+
+    def _stop_writer_thread(self) -> None:
+        if self._ops is not None:
+            self._ops.put(None)
+            self._thread.join()
+            self._ops = None
 
     # --- per-step logging ---------------------------------------------------------------------------
     def log_signals(self, name: str, t: float) -> None:
@@ -556,7 +655,11 @@ class RunLog:
         return out
 
     def event(self, t: float, kind: str, message: str) -> None:
-        self._write(self._event_ch, t, orjson.dumps({"t": t, "kind": kind, "message": message}))
+        data = orjson.dumps({"t": t, "kind": kind, "message": message})
+        if self._ops is None:
+            self._write(self._event_ch, t, data)
+        else:
+            self._submit(lambda: self._write(self._event_ch, t, data))
 
     # --- Foxglove 3D scene ----------------------------------------------------------------------------
     def setup_scene(self, obstacles: list[dict], n_vehicles: int, trail_length: int, vehicle_radius: float) -> None:
@@ -590,6 +693,14 @@ class RunLog:
         :func:`_sphere` / :func:`_xyz` (tests/test_scene_bytes.py keeps that construction as the oracle).
         """
         assert self._scene_ch is not None and self._tf_ch is not None
+        if self._ops is not None:  # the writer thread builds it from copies of the states
+            copies = (np.array(positions), np.array(quaternions), np.array(leader))
+            links = None if links is None else tuple(np.array(a) for a in links)
+            self._submit(lambda: self._scene_now(t, *copies, links))
+            return
+        self._scene_now(t, positions, quaternions, leader, links)
+
+    def _scene_now(self, t: float, positions: np.ndarray, quaternions: np.ndarray, leader: np.ndarray, links) -> None:
         head, quads, links_template = self._scene_parts()
         dumps = orjson.dumps
         stamp = dumps(_stamp(t))
@@ -632,13 +743,30 @@ class RunLog:
         """Write the final ``run`` metadata and the MCAP footer; safe to call once."""
         if self.finished:
             return
-        self.write_staged()
         meta = {"status": status, "reason": reason, "t_end": repr(float(t_end))}
         meta.update(extra or {})
+        try:
+            if self._ops is not None and self._op_error is None:
+                self.write_staged()
+                self._submit(lambda: self._finish_file(meta))
+            elif self._op_error is None:
+                self.write_staged()
+                self._finish_file(meta)
+            self._stop_writer_thread()
+            self._raise_writer_error()
+        finally:
+            self._stop_writer_thread()
+            self._fh.close()
+            self.finished = True
+
+    def _finish_file(self, meta: dict[str, str]) -> None:
         self.writer.add_metadata("run", meta)
         self.writer.finish()
-        self._fh.close()
-        self.finished = True
+
+    def _raise_writer_error(self) -> None:
+        if self._op_error is not None and not self._op_error_raised:
+            self._op_error_raised = True
+            raise self._op_error
 
 
 def _link_points(centres: list[bytes], leader_at: bytes, active: np.ndarray, leader_active: np.ndarray) -> bytes:

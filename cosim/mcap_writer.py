@@ -12,9 +12,7 @@ reference ``mcap`` reader, with CRC validation, and compare against the referenc
 
 from __future__ import annotations
 
-import queue
 import struct
-import threading
 import zlib
 from typing import BinaryIO
 
@@ -47,28 +45,12 @@ def _record(opcode: int, body: bytes) -> bytes:
     return struct.pack("<BQ", opcode, len(body)) + body
 
 
-#: chunks waiting for the background thread before ``add_message*`` waits (back-pressure on a slow disk)
-QUEUED_CHUNKS = 4
-
-
 class FastMcapWriter:
     """Write an MCAP file: ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata``,
     ``finish``. Schemas and channels are written before the first chunk and repeated in the summary.
-
-    With :attr:`background` full chunks are compressed, check-summed and written by one background
-    thread, in order, while the caller goes on. That pays only when the caller leaves the GIL free:
-    zstd, ``zlib.crc32`` and the file write release it, and so does the compiled step loop (a 30 s
-    paper-sim1 run 0.734 s against 0.846 s synchronous), while a Python-bound caller loses to the
-    switching (FTC on the master 0.969 s against 0.591 s; FMUs 1.549 s against 1.288 s; in-process,
-    interleaved, best of 3-4; docs/performance.md). Off by default; the runner turns it on for the
-    compiled loop. Every other write waits for the queue to drain first, so the file's bytes are
-    those of the synchronous writer (tested). A failure in the thread (e.g. a full disk) is raised by
-    the next call of the writer.
     """
 
-    def __init__(
-        self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 1, background: bool = False
-    ):
+    def __init__(self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression_level: int = 1):
         self._out = stream
         self._pos = 0
         self._crc = 0
@@ -89,48 +71,6 @@ class FastMcapWriter:
         self._metadata_count = 0
         self._chunk_count = 0
         self._finished = False
-        self._error: BaseException | None = None
-        self._background = background
-        self._queue: queue.Queue | None = None  # with its thread, started at the first full chunk
-
-    # --- the background chunk writer --------------------------------------------------------------------
-    def _chunk_worker(self, q: queue.Queue) -> None:
-        while True:
-            job = q.get()
-            try:
-                if job is None:
-                    return
-                if self._error is None:
-                    self._write_chunk(*job)
-            except BaseException as exc:  # noqa: BLE001 - handed to the caller at its next call
-                self._error = exc
-            finally:
-                q.task_done()
-
-    @property
-    def background(self) -> bool:
-        """Whether full chunks go to the background thread (settable at any time; off drains the queue)."""
-        return self._background
-
-    @background.setter
-    def background(self, on: bool) -> None:
-        if not on:
-            self._drain()
-        self._background = bool(on)
-
-    def _drain(self) -> None:
-        """Wait until every queued chunk is in the file; raise the background thread's failure, if any."""
-        if self._queue is not None:
-            self._queue.join()
-        if self._error is not None:
-            raise self._error
-
-    def close(self) -> None:
-        """Stop the background thread (after :meth:`finish`, or to abandon the file after a failure)."""
-        if self._queue is not None:
-            self._queue.put(None)
-            self._thread.join()
-            self._queue = None
 
     def _write(self, data: bytes) -> None:
         self._out.write(data)
@@ -142,7 +82,6 @@ class FastMcapWriter:
         self._write(_record(OP_HEADER, _string(profile) + _string(library)))
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
-        self._drain()
         sid = len(self._schemas) + 1
         rec = _record(
             OP_SCHEMA, struct.pack("<H", sid) + _string(name) + _string(encoding) + struct.pack("<I", len(data)) + data
@@ -154,7 +93,6 @@ class FastMcapWriter:
     def register_channel(
         self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None
     ) -> int:
-        self._drain()
         cid = len(self._channels) + 1
         rec = _record(
             OP_CHANNEL,
@@ -247,22 +185,13 @@ class FastMcapWriter:
             self._flush_chunk()
 
     def _flush_chunk(self) -> None:
-        """Close the current chunk: hand it to the background thread (or write it now without one)."""
+        """Close the current chunk and write it."""
         if not self._chunk:
             return
         job = (self._chunk, self._chunk_index, self._chunk_start, self._chunk_end)
         self._chunk = bytearray()
         self._chunk_index = {}
-        if not self._background:
-            self._write_chunk(*job)
-            return
-        if self._error is not None:
-            raise self._error
-        if self._queue is None:
-            self._queue = queue.Queue(maxsize=QUEUED_CHUNKS)
-            self._thread = threading.Thread(target=self._chunk_worker, args=(self._queue,), daemon=True)
-            self._thread.start()
-        self._queue.put(job)
+        self._write_chunk(*job)
 
     def _write_chunk(self, raw: bytearray, chunk_index: dict, chunk_start: int, chunk_end: int) -> None:
         """Compress and write one chunk, its message indexes, and remember its chunk index record."""
@@ -302,7 +231,6 @@ class FastMcapWriter:
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._flush_chunk()
-        self._drain()
         offset = self._pos
         rec = _record(OP_METADATA, _string(name) + _map_str(data))
         self._write(rec)
@@ -312,14 +240,12 @@ class FastMcapWriter:
     def flush(self) -> None:
         """Write the pending chunk so that a reader of the unfinished file sees everything so far."""
         self._flush_chunk()
-        self._drain()
         self._out.flush()
 
     def finish(self) -> None:
         if self._finished:
             return
         self._flush_chunk()
-        self._drain()
         self._write(_record(OP_DATA_END, struct.pack("<I", self._crc)))
         summary_start = self._pos
         summary_parts: list[tuple[int, bytes]] = []
@@ -366,4 +292,3 @@ class FastMcapWriter:
         self._write(MAGIC)
         self._out.flush()
         self._finished = True
-        self.close()

@@ -385,8 +385,8 @@ def run_scenario(
             log.log_scene(t, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"])
 
         if loop is not None:
-            # the loop leaves the GIL free for the chunk thread (mcap_writer), unless the caller's cores are busy
-            log.writer.background = background_log
+            if background_log:  # the loop leaves the GIL free for the log's writer thread
+                log.start_writer_thread()
             done = loop.run(n_steps, scene_every, scene_at, progress, progress_every, lambda: stop.signum is not None)
         else:
             done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)

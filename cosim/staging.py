@@ -80,8 +80,10 @@ class CompiledStaging:
         log.compiled_staging = self
 
     def push(self) -> None:
+        """The topics' counts and current tables into the kernel's arguments (after the log wrote them)."""
         for i, topic in enumerate(self.topics):
             self.counts[i] = topic.count
+        self.args = (tuple(t.stage for t in self.topics), *self.args[1:])
 
     def pull(self) -> None:
         for i, topic in enumerate(self.topics):

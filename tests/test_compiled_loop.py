@@ -132,3 +132,33 @@ def test_multi_rate_runs_stage_in_python(tmp_path, monkeypatch):
     log = RunLog(tmp_path / "x.mcap", "", {})
     assert staging.compiled_staging(log, system, Master(system), 1, 10) is None
     log.finish("completed", "", 0.0)
+
+
+def test_the_log_writer_thread_changes_no_byte(tmp_path, monkeypatch):
+    """The compiled loop's log written on the writer thread (default) and synchronously: the same file."""
+    monkeypatch.setenv("QUADFLEET_STEP_LOOP", "compiled")
+    sc = load_scenario("paper-sim1", ["duration=2.5"])
+    run_scenario(sc, tmp_path / "thread.mcap", handle_signals=False, background_log=True)
+    run_scenario(sc, tmp_path / "sync.mcap", handle_signals=False, background_log=False)
+    assert (tmp_path / "thread.mcap").read_bytes() == (tmp_path / "sync.mcap").read_bytes()
+
+
+def test_a_failure_on_the_writer_thread_reaches_the_run(tmp_path, monkeypatch):
+    """A write that fails on the thread (here: the second block of staged messages) stops the run with it."""
+    from quadfleet.cosim import mcap_log
+
+    monkeypatch.setenv("QUADFLEET_STEP_LOOP", "compiled")
+    calls = {"n": 0}
+    original = mcap_log.write_block
+
+    def failing(*args):
+        calls["n"] += 1
+        if calls["n"] > 20:
+            raise OSError(28, "No space left on device")
+        original(*args)
+
+    monkeypatch.setattr(mcap_log, "write_block", failing)
+    sc = load_scenario("paper-sim1", ["duration=5"])
+    with pytest.raises(OSError, match="No space left"):
+        run_scenario(sc, tmp_path / "full.mcap", handle_signals=False, background_log=True)
+    assert calls["n"] > 20  # the failing write happened on the thread and reached the runner once

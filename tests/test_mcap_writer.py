@@ -11,9 +11,9 @@ from mcap.stream_reader import StreamReader
 from quadfleet.cosim.mcap_writer import FastMcapWriter
 
 
-def _write(chunk_size: int, background: bool = True) -> bytes:
+def _write(chunk_size: int) -> bytes:
     buf = io.BytesIO()
-    w = FastMcapWriter(buf, chunk_size=chunk_size, background=background)
+    w = FastMcapWriter(buf, chunk_size=chunk_size)
     w.start(library="test")
     s1 = w.register_schema("a.A", "jsonschema", b'{"type": "object"}')
     s2 = w.register_schema("b.B", "jsonschema", b"{}")
@@ -85,53 +85,3 @@ def test_truncated_file_is_readable_up_to_last_chunk():
         pass
     assert len(got) > 100
     assert got == sorted(got)
-
-
-@pytest.mark.parametrize("chunk_size", [256, 4096])
-def test_background_chunks_give_the_synchronous_bytes(chunk_size):
-    """Compressing and writing chunks on the background thread changes no byte of the file."""
-    assert _write(chunk_size, background=True) == _write(chunk_size, background=False)
-
-
-def test_switching_the_background_thread_mid_file_changes_no_byte():
-    buf = io.BytesIO()
-    w = FastMcapWriter(buf, chunk_size=300)
-    w.start(library="test")
-    ch = w.register_channel("/a", "json", w.register_schema("a.A", "jsonschema", b"{}"))
-    for i in range(3000):
-        if i % 700 == 0:
-            w.background = not w.background
-        w.add_message(ch, log_time=i, data=b'{"i": %d}' % i, publish_time=i, sequence=i)
-    w.finish()
-    ref = io.BytesIO()
-    r = FastMcapWriter(ref, chunk_size=300)
-    r.start(library="test")
-    ch = r.register_channel("/a", "json", r.register_schema("a.A", "jsonschema", b"{}"))
-    for i in range(3000):
-        r.add_message(ch, log_time=i, data=b'{"i": %d}' % i, publish_time=i, sequence=i)
-    r.finish()
-    assert buf.getvalue() == ref.getvalue()
-
-
-class _FailingStream(io.BytesIO):
-    """A stream whose writes fail after ``limit`` bytes (a full disk)."""
-
-    def __init__(self, limit: int):
-        super().__init__()
-        self.limit = limit
-
-    def write(self, data) -> int:
-        if self.tell() + len(data) > self.limit:
-            raise OSError(28, "No space left on device")
-        return super().write(data)
-
-
-def test_a_failure_in_the_background_thread_reaches_the_caller():
-    w = FastMcapWriter(_FailingStream(2000), chunk_size=256, background=True)
-    w.start(library="test")
-    ch = w.register_channel("/a", "json", w.register_schema("a.A", "jsonschema", b"{}"))
-    with pytest.raises(OSError, match="No space left"):
-        for i in range(10_000):
-            w.add_message(ch, log_time=i, data=b'{"i": %d}' % i, publish_time=i, sequence=i)
-        w.finish()
-    w.close()
