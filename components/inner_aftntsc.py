@@ -371,7 +371,7 @@ class InnerAftntsc(Component):
     def compiled_step_args(self, h: float, a: np.ndarray, s: np.ndarray, b: np.ndarray, gbar: np.ndarray) -> tuple:
         """The arguments of ``jit_kernels.inner_step`` on the states given (updated in place by the kernel).
 
-        Shared with the compiled loop (``jit_loop``), which passes the component's own state arrays.
+        Shared with the compiled loop (``jit_kernels.run_block``), which passes the component's own state arrays.
         """
         if h != self._k_h:
             g = self._gains

@@ -3,7 +3,7 @@
 The outer and inner loops of AFTNTSC, CCFC and FTC and the plant each do one ``do_step`` in one call of
 a numba-compiled kernel (:mod:`quadfleet.components.jit_kernels`) instead of ~60-100 small numpy calls:
 6-13x less time per component at N = 6 (docs/performance.md); with the kernels on, the runner can also
-run whole blocks of steps in one call (:mod:`quadfleet.components.jit_loop`, ``cosim/compiled_loop.py``).
+run whole blocks of steps in one call (``jit_kernels.run_block``, ``cosim/compiled_loop.py``).
 The numpy implementation stays the reference and the
 fallback; the kernels evaluate the same equations in the same order, but not bit for bit (numpy's small
 matrix products go through BLAS and its ``power`` / ``arctan`` through CPU-dispatched SIMD loops, the

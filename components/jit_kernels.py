@@ -1,4 +1,5 @@
-"""numba-compiled step kernels of the AFTNTSC outer and inner loops and of the plant (optional, see ``jit``).
+"""numba-compiled step kernels of the outer and inner loops, the plant and the leader (see ``jit``), and the
+compiled time loop that runs them for many steps in one call (``run_block``, see ``cosim/compiled_loop.py``).
 
 Importing this module imports numba (ImportError without it); :func:`quadfleet.components.jit.kernels`
 does that lazily. Each kernel is the scalar-loop form of the numpy step path it replaces, equation by
@@ -257,7 +258,7 @@ def outer_step_force(p, v, p0, v0, a0, H_ptr, H_idx, H_val, D, C, r_in, r_out, p
     :func:`outer_advance` with nobody limited (``none``, all False); the states are updated in place.
 
     One call instead of two kernels and a numpy command step, so that the component's step and the
-    compiled loop (``jit_loop``) run the same code.
+    compiled loop (``jit_kernels.run_block``) run the same code.
     """
     outer_evaluate(p, v, p0, v0, a0, H_ptr, H_idx, H_val, D, C, r_in, r_out, pair_w, nb_ptr, nb_idx, known,
                    pin, m_over_d, w_obs, w_rep, prm, y, n_gain, sigma, f_bar, U, rho_o, y_o, y_dot_o, n_o,
@@ -311,51 +312,18 @@ def inner_step(Q, w, Qd, wd, wd_dot, inertia, gyro, prm, lump_known, a, s, b, gb
     x = np.empty(3)
     dp = np.empty(3)
     gy = np.empty(3)
-    Rwd = np.empty(3)
+    e4 = np.empty(4)
     for j in range(Q.shape[0]):
-        d0, d1, d2, de = Qd[j, 0], Qd[j, 1], Qd[j, 2], Qd[j, 3]
-        q0, q1, q2, eta = Q[j, 0], Q[j, 1], Q[j, 2], Q[j, 3]
-        # Q~ = Qd^-1 (x) Q = [eta_d q - eta q_d - q_d x q; eta_d eta + q_d . q], then eta~ >= 0
-        e0 = ((-(d0 * eta) - d1 * q2) + d2 * q1) + de * q0
-        e1 = ((d0 * q2 - d1 * eta) - d2 * q0) + de * q1
-        e2 = ((-(d0 * q1) + d1 * q0) - d2 * eta) + de * q2
-        e3 = ((d0 * q0 + d1 * q1) + d2 * q2) + de * eta
-        sg = math.copysign(1.0, e3)
-        e0 *= sg
-        e1 *= sg
-        e2 *= sg
-        e3 *= sg
-        q_err_o[j, 0] = e0
-        q_err_o[j, 1] = e1
-        q_err_o[j, 2] = e2
-        q_err_o[j, 3] = e3
         desired = False
         for c in range(3):
             if wd[j, c] != 0.0 or wd_dot[j, c] != 0.0:
                 desired = True
-        if desired:
-            # R(Q~) = (eta^2 - q.q) I + 2 q q^T - 2 eta S(q)
-            tr = e3 * e3 - ((e0 * e0 + e1 * e1) + e2 * e2)
-            R00 = tr + 2.0 * e0 * e0
-            R11 = tr + 2.0 * e1 * e1
-            R22 = tr + 2.0 * e2 * e2
-            R01 = 2.0 * e0 * e1 + 2.0 * e3 * e2
-            R10 = 2.0 * e0 * e1 - 2.0 * e3 * e2
-            R02 = 2.0 * e0 * e2 - 2.0 * e3 * e1
-            R20 = 2.0 * e0 * e2 + 2.0 * e3 * e1
-            R12 = 2.0 * e1 * e2 + 2.0 * e3 * e0
-            R21 = 2.0 * e1 * e2 - 2.0 * e3 * e0
-            Rwd[0] = (R00 * wd[j, 0] + R01 * wd[j, 1]) + R02 * wd[j, 2]
-            Rwd[1] = (R10 * wd[j, 0] + R11 * wd[j, 1]) + R12 * wd[j, 2]
-            Rwd[2] = (R20 * wd[j, 0] + R21 * wd[j, 1]) + R22 * wd[j, 2]
-            for c in range(3):
-                we[c] = w[j, c] - Rwd[c]
-            ff[0] = ((R00 * wd_dot[j, 0] + R01 * wd_dot[j, 1]) + R02 * wd_dot[j, 2]) - (we[1] * Rwd[2] - we[2] * Rwd[1])
-            ff[1] = ((R10 * wd_dot[j, 0] + R11 * wd_dot[j, 1]) + R12 * wd_dot[j, 2]) - (we[2] * Rwd[0] - we[0] * Rwd[2])
-            ff[2] = ((R20 * wd_dot[j, 0] + R21 * wd_dot[j, 1]) + R22 * wd_dot[j, 2]) - (we[0] * Rwd[1] - we[1] * Rwd[0])
-        else:
-            for c in range(3):
-                we[c] = w[j, c]
+        _tracking_terms(j, Q, w, Qd, wd, wd_dot, desired, e4, we, ff)  # Q~ (eta~ >= 0), w~, ff
+        e0, e1, e2, e3 = e4[0], e4[1], e4[2], e4[3]
+        q_err_o[j, 0] = e0
+        q_err_o[j, 1] = e1
+        q_err_o[j, 2] = e2
+        q_err_o[j, 3] = e3
         qe[0] = e0
         qe[1] = e1
         qe[2] = e2
@@ -729,3 +697,154 @@ def tracking_inner_step(Q, w, Qd, wd, wd_dot, inertia, prm, torque_o, q_err_o):
         torque_o[j, 0] = I0 * acc[0] + (w1 * (I2 * w2) - w2 * (I1 * w1))
         torque_o[j, 1] = I1 * acc[1] + (w2 * (I0 * w0) - w0 * (I2 * w2))
         torque_o[j, 2] = I2 * acc[2] + (w0 * (I1 * w1) - w1 * (I0 * w0))
+
+
+# --- the compiled time loop --------------------------------------------------------------------------------
+# Many communication steps of a standard system in one call (cosim/compiled_loop.py decides when and does the
+# Python work between calls). In this file, next to the kernels it calls, so that numba's cache, which is
+# keyed by the source file of the function it holds, is rebuilt whenever any of them changes: a block loop
+# cached apart from them would keep running their old code.
+#
+# A step of ``paper-sim1`` through the master cost ~75 µs, of which these kernels were ~13 µs: the rest was
+# Python (the master's copies and calls, the argument marshalling, numba's dispatch, the log staging, the
+# safety monitor). :func:`run_block` does exactly what the master (Gauss-Seidel, every rate 1) and the
+# runner's per-step logging do, with the kernels above on the components' own buffers and the arguments
+# the components give (``compiled_step_args``), so the log is the master path's bit for bit
+# (tests/test_compiled_loop.py).
+
+#: the roles of the components in ``order`` (the master's Gauss-Seidel order)
+OUTER, INNER, PLANT, LEADER = 0, 1, 2, 3
+#: flags returned by :func:`run_block` after the step they concern
+FULL = 1  # a staged log table is full: write the tables before the next step
+MONITOR = 2  # the movement bound cannot exclude a crash: run the exact safety test on this step
+PLANT_FAILED = 4  # the plant's health check failed in this step (its outputs are those before it)
+
+
+@_inline
+def _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+    """The run log's rows of the step ``[t, t + h]``: :data:`FULL` when a staging table filled up, else 0.
+
+    Each staged topic ``i`` whose label time (``t``, or ``t + h`` where ``end_label``) is a multiple of
+    ``every[i]`` steps takes row ``counts[i]`` of ``stages[i]``: column ``c`` of it is the label time
+    (``g_block < 0``) or ``blocks[g_block][g_word]`` over ``g_ptr[i] : g_ptr[i + 1]`` (every output as
+    8-byte words): what the runner's Python staging (``mcap_log._StagedTopic``) writes, one value
+    copied once. Inlined into the block loops (a call would copy the tuples of arrays every step);
+    :func:`stage_step` is the master path's entry point.
+    """
+    flags = 0
+    for i in range(len(counts)):
+        label = t + h if end_label[i] else t
+        if int(np.rint(label / h)) % every[i] != 0:
+            continue
+        row = stages[i][counts[i]]
+        for c in range(g_ptr[i], g_ptr[i + 1]):
+            b = g_block[c]
+            row[c - g_ptr[i]] = label if b < 0 else blocks[b][g_word[c]]
+        counts[i] += 1
+        if counts[i] == stages[i].shape[0]:
+            flags |= FULL
+    return flags
+
+
+@_jit
+def stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+    """:func:`_stage_rows` for the master path (``cosim.staging``): one call per communication step."""
+    return _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+
+
+@_inline
+def _copy_in(r, copy_dst, copy_src, copy_ptr):
+    """The master's transfers into role ``r`` (its copy plan, flattened views)."""
+    for c in range(copy_ptr[r], copy_ptr[r + 1]):
+        copy_dst[c][:] = copy_src[c]
+
+
+@_inline
+def _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny):
+    """:data:`MONITOR` when ``SafetyMonitor.check``'s movement bound cannot exclude a crash, else 0."""
+    moved2 = 0.0
+    n = mon_p.shape[0]
+    if mon_sum_bound:
+        for j in range(n):
+            for c in range(3):
+                d = mon_p[j, c] - mon_ref[j, c]
+                moved2 += d * d
+    else:
+        for j in range(n):
+            row2 = 0.0
+            for c in range(3):
+                d = mon_p[j, c] - mon_ref[j, c]
+                row2 += d * d
+            if row2 > moved2 or row2 != row2:
+                moved2 = row2
+    moved = math.sqrt(moved2) * (1.0 + mon_slack) + mon_tiny
+    if not (moved < mon_margins[0] and moved < mon_margins[1]):
+        return MONITOR
+    return 0
+
+
+@_jit
+def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args, inner_branch,
+              plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny,
+              stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):  # fmt: skip
+    """Steps ``k0, k0 + 1, ...`` (times ``t0 + k h``) of the AFTNTSC system until ``k_stop`` or a step
+    that raises a flag.
+
+    Per step, for each role in ``order``: its incoming transfers ``copy_dst[c][:] = copy_src[c]`` for
+    ``c`` in ``copy_ptr[role] : copy_ptr[role + 1]`` (the master's copy plan, flattened views), then its
+    kernel (``outer_step_force``, ``inner_step``, ``plant_step``, ``leader_outputs``). Then the log rows
+    (:func:`_stage_rows`) and the safety monitor's movement bound (``SafetyMonitor.check`` without its
+    exact part).
+
+    Returns ``(k, flags, substep)``: the next step to run, the flags of step ``k - 1`` (0 when
+    ``k_stop`` was reached without one) and, with ``PLANT_FAILED``, the failing plant sub-step (then
+    ``k`` is the failing step itself, which is not logged).
+    """
+    for k in range(k0, k_stop):
+        t = t0 + k * h
+        for r in order:
+            _copy_in(r, copy_dst, copy_src, copy_ptr)
+            if r == OUTER:
+                outer_step_force(*outer_args)
+            elif r == INNER:
+                inner_step(*inner_args)
+                inner_branch[:] = 0
+            elif r == PLANT:
+                failed = plant_step(t, h, *plant_args)
+                if failed >= 0:
+                    return k, PLANT_FAILED, failed
+            else:
+                leader_outputs(t + h, *leader_args)
+        flags = _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
+        if flags:
+            return k + 1, flags, -1
+    return k_stop, 0, -1
+
+
+@_jit
+def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args,
+                        inner_branch, plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound,
+                        mon_slack, mon_tiny, stages, counts, g_block, g_word, g_ptr, every, end_label,
+                        blocks):  # fmt: skip
+    """:func:`run_block` for the CCFC and FTC baselines: ``consensus_outer_step`` and
+    ``tracking_inner_step`` (whose ``branch`` output stays 0) in place of the AFTNTSC kernels."""
+    for k in range(k0, k_stop):
+        t = t0 + k * h
+        for r in order:
+            _copy_in(r, copy_dst, copy_src, copy_ptr)
+            if r == OUTER:
+                consensus_outer_step(*outer_args)  # 0: every link is up (the loop covers no link model)
+            elif r == INNER:
+                tracking_inner_step(*inner_args)
+            elif r == PLANT:
+                failed = plant_step(t, h, *plant_args)
+                if failed >= 0:
+                    return k, PLANT_FAILED, failed
+            else:
+                leader_outputs(t + h, *leader_args)
+        flags = _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
+        if flags:
+            return k + 1, flags, -1
+    return k_stop, 0, -1

@@ -481,7 +481,7 @@ class OuterAftntsc(Component):
     ) -> tuple:
         """The arguments of ``jit_kernels.outer_step_force`` (actuation "force", every link up).
 
-        Shared with the compiled loop (``jit_loop``), which passes the component's own state arrays and
+        Shared with the compiled loop (``jit_kernels.run_block``), which passes the component's own state arrays and
         keeps the tuple while the graph is constant (no Verlet lists, no link outage).
         """
         out = self.outputs

@@ -1061,7 +1061,7 @@ class ConsensusOuterLoop(Component):
     def compiled_step_args(self) -> tuple:
         """The arguments of ``jit_kernels.consensus_outer_step`` on the current buffers and graph.
 
-        Shared with the compiled loop (``jit_loop``), which keeps the tuple while the graph is constant
+        Shared with the compiled loop (``jit_kernels.run_block``), which keeps the tuple while the graph is constant
         (fewer than ``SPARSE_MIN_AGENTS`` followers, every link up).
         """
         i, o = self.inputs, self.outputs

@@ -567,7 +567,7 @@ class QuadrotorPlant(Component):
     def compiled_step_args(self) -> tuple:
         """The arguments of ``jit_kernels.plant_step`` after (t, h): the live state, scratch, inputs, outputs.
 
-        Shared with the compiled loop (``jit_loop``), which runs the same kernel on the same buffers.
+        Shared with the compiled loop (``jit_kernels.run_block``), which runs the same kernel on the same buffers.
         """
         model = self.model
         u = self.inputs[self._actuation_name]

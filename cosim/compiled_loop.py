@@ -1,7 +1,7 @@
 """The compiled time loop in the runner's place: when a run may take it, and running it.
 
 ``QUADFLEET_STEP_LOOP`` (read per run): ``auto`` (default) takes the compiled loop
-(:mod:`quadfleet.components.jit_loop`) when the system is one it covers and the master
+(``jit_kernels.run_block``, ``run_block_consensus``) when the system is one it covers and the master
 otherwise; ``master`` always the master; ``compiled`` the compiled loop or a ScenarioError naming why
 not. The log's final ``run`` metadata say which loop ran (key ``step_loop``: ``compiled`` or
 ``master: <reason>``).
@@ -170,12 +170,7 @@ def prepare(system, master, log, monitor, staging) -> tuple[CompiledLoop | None,
     reason = "QUADFLEET_STEP_LOOP=master" if mode == "master" else _not_covered(system, master, monitor)
     if reason is None and staging is None:
         reason = "the log staging is not compiled"
-    module = None
-    if reason is None:
-        try:
-            from quadfleet.components import jit_loop as module
-        except Exception as exc:  # noqa: BLE001 - numba unable to compile or cache
-            reason = f"the compiled loop cannot be loaded ({type(exc).__name__}: {exc})"
+    module = jit.kernels() if reason is None else None
     if reason is not None:
         if mode == "compiled":
             raise ScenarioError(ENV, mode, f"this run cannot take the compiled loop: {reason}")

@@ -1,4 +1,4 @@
-"""The run log's per-step staging in one numba call (``jit_loop.stage_step``) instead of a few numpy calls
+"""The run log's per-step staging in one numba call (``jit_kernels.stage_step``) instead of a few numpy calls
 per topic.
 
 The runner stages every per-step message (``/signals/*``, ``/vehicles/*``) into the staging tables of
@@ -99,10 +99,6 @@ def compiled_staging(log, system, master, log_every: int, vehicle_every: int) ->
     if jit.kernels() is None or any(master.rates[n] != 1 for n in system.order):
         return None
     try:
-        from quadfleet.components import jit_loop
-    except Exception:  # noqa: BLE001 - numba unable to compile or cache: the Python staging
-        return None
-    try:
-        return CompiledStaging(log, system.components, log_every, vehicle_every, jit_loop)
+        return CompiledStaging(log, system.components, log_every, vehicle_every, jit.kernels())
     except ValueError:
         return None

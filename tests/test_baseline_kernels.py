@@ -10,21 +10,18 @@ graphs; everything else must still take the numpy path, which is checked by coun
 
 from __future__ import annotations
 
-import contextlib
-import os
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from quadfleet.components import jit
 from quadfleet.components.ccfc import InnerPd, OuterCcfc
 from quadfleet.components.ftc import InnerFtc, OuterFtc
 from quadfleet.components.outer_common import DEFAULT_OBSTACLES, DEFAULT_OFFSETS, ring_adjacency
 from quadfleet.cosim.builder import build_system
 from quadfleet.cosim.master import Master
 from quadfleet.scenarios.loader import load_scenario
-from quadfleet.tests.test_golden import CASES
+from quadfleet.tests.test_golden import CASES, step_path
 
 pytest.importorskip("numba")
 
@@ -33,22 +30,6 @@ ATOL = 1e-15
 H = 0.001
 OUTER = [OuterCcfc, OuterFtc]
 INNER = [InnerPd, InnerFtc]
-
-
-@contextlib.contextmanager
-def step_path(compiled: bool):
-    """Components initialised inside take the kernels (``compiled``) or the numpy path (``QUADFLEET_NUMBA``)."""
-    old = os.environ.get("QUADFLEET_NUMBA")
-    os.environ["QUADFLEET_NUMBA"] = "1" if compiled else "0"
-    jit.reset()
-    try:
-        yield
-    finally:
-        if old is None:
-            del os.environ["QUADFLEET_NUMBA"]
-        else:
-            os.environ["QUADFLEET_NUMBA"] = old
-        jit.reset()
 
 
 def assert_close(want: np.ndarray, got: np.ndarray, what: str, rtol: float = RTOL) -> None:

@@ -1,4 +1,4 @@
-"""The compiled time loop (cosim/compiled_loop.py, components/jit_loop.py) writes the master's log.
+"""The compiled time loop (cosim/compiled_loop.py, jit_kernels.run_block) writes the master's log.
 
 Every message of a run through the compiled loop (topic, log time, sequence, payload bytes, in file
 order) equals the master path's, and the runs end the same way; only the ``step_loop`` entry of the
