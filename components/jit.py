@@ -41,7 +41,8 @@ _loaded: dict[str, ModuleType | None] = {}
 _source: dict[str, object] = {}
 
 
-def _flag() -> str:
+def setting() -> str:
+    """The ``QUADFLEET_NUMBA`` setting (lower case); a ScenarioError naming it for anything unknown."""
     flag = os.environ.get("QUADFLEET_NUMBA", "").strip().lower()
     if flag not in _ON + _AUTO + _OFF:
         raise ScenarioError("QUADFLEET_NUMBA", flag, "expected auto (or unset), 1 or 0")
@@ -84,7 +85,7 @@ def kernels() -> ModuleType | None:
     e.g. read-only site-packages and home folder) selects the numpy path, saying so once on stderr
     unless numba is simply absent; with ``1`` it is :class:`KernelsUnavailable` with the reason.
     """
-    flag = _flag()
+    flag = setting()
     if flag in _OFF or _source.get("pinned"):
         return None
     if "module" not in _loaded:

@@ -147,12 +147,11 @@ class CompiledLoop:
         components ordered before the plant in step ``k``, in which the plant failed."""
         master, h = self.master, self.h
         master.k = k
+        stepped = before_plant  # in the failing step: the components ordered before the plant stepped
         for name in master.order:
-            last = k - 1
-            if before_plant:
-                if name == "plant":
-                    break
-                last = k
+            if name == "plant":
+                stepped = False
+            last = k if stepped else k - 1
             if last >= 0:
                 t = master.t0 + last * h
                 master.last_step[name] = (t, h)

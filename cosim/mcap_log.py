@@ -759,6 +759,17 @@ class RunLog:
             self._fh.close()
             self.finished = True
 
+    def discard(self) -> None:
+        """Close and delete the file without finishing it (the run turned out to be bad input)."""
+        if self.finished:
+            return
+        self._op_error = self._op_error or RuntimeError("discarded")  # the writer thread writes nothing more
+        self._op_error_raised = True
+        self._stop_writer_thread()
+        self._fh.close()
+        self.path.unlink(missing_ok=True)
+        self.finished = True
+
     def _finish_file(self, meta: dict[str, str]) -> None:
         self.writer.add_metadata("run", meta)
         self.writer.finish()

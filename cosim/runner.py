@@ -378,7 +378,12 @@ def run_scenario(
             if progress is not None and (k % progress_every == 0 or k == n_steps):
                 progress(k, n_steps)
 
-        loop, step_loop = compiled_loop.prepare(system, master, log, monitor, staged)
+        try:
+            loop, step_loop = compiled_loop.prepare(system, master, log, monitor, staged)
+        except ScenarioError:  # QUADFLEET_STEP_LOOP=compiled on a run it does not cover: bad input, no log
+            log.discard()
+            master.terminate()
+            raise
         extra["step_loop"] = step_loop
 
         def scene_at(t: float) -> None:
@@ -400,24 +405,31 @@ def run_scenario(
     except ComponentError as exc:
         status, reason, code, failed_at = "component_error", str(exc), EXIT_FAILED, float(exc.time)
     except BaseException as exc:
+        if log.finished:  # discarded (bad input)
+            raise
         status, reason, code = "error", f"{type(exc).__name__}: {exc}", EXIT_FAILED
-        log.event(master.time, status, reason)
-        log.finish(status, reason, master.time)
-        master.terminate()
+        extra["steps"] = str(master.k)
+        try:
+            log.event(master.time, status, reason)
+        finally:
+            log.finish(status, reason, master.time, extra)
+            master.terminate()
         raise
     finally:
         quiet.__exit__(None, None, None)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     t_end = master.time
-    wall = time.perf_counter() - wall0
     kind = {"completed": "finished"}.get(status, status)
-    # the event at the time the failure names (a divergence inside a step: after t_end, the last
-    # completed time); the metadata keep both, so `analyze` words it as the run summary does
-    log.event(t_end if failed_at is None else max(t_end, failed_at), kind, reason)
     extra["steps"] = str(master.k)
     if failed_at is not None:
         extra["failed_at"] = repr(failed_at)
-    log.finish(status, reason, t_end, extra)
-    master.terminate()
+    try:
+        # the event at the time the failure names (a divergence inside a step: after t_end, the last
+        # completed time); the metadata keep both, so `analyze` words it as the run summary does
+        log.event(t_end if failed_at is None else max(t_end, failed_at), kind, reason)
+    finally:
+        log.finish(status, reason, t_end, extra)  # with the writer thread: waits until the file is complete
+        master.terminate()
+    wall = time.perf_counter() - wall0
     return RunResult(status, reason, t_end, master.k, wall, out, code, failed_at)

@@ -88,6 +88,33 @@ def test_a_plant_health_failure_stops_both_at_the_same_time(tmp_path, monkeypatc
     assert res.status == "diverged" and "quaternion norm" in res.reason and res.failed_at is not None
 
 
+def test_clocks_after_a_plant_failure_are_the_masters(tmp_path, monkeypatch):
+    """Component times and the master's last steps as the master leaves them, with the plant mid-order."""
+    from quadfleet.cosim.master import Master
+
+    seen = []
+    monkeypatch.setattr(Master, "terminate", lambda self: seen.append(
+        (self.k, dict(self.last_step), {n: c.time for n, c in self.components.items()})))  # fmt: skip
+    overrides = [
+        "duration=1",
+        "disturbance.torque_amplitude=[190, 190, 190]",
+        'timing.order=["outer", "plant", "leader", "inner"]',
+    ]
+    runs = _both(tmp_path, monkeypatch, overrides, "paper-sim1-ccfc")
+    assert runs[1][0].status == "diverged" and runs[1][0].steps > 100  # the plant fails mid-run
+    assert seen[0] == seen[1]
+
+
+def test_a_forced_compiled_loop_on_an_uncovered_run_writes_nothing(tmp_path, monkeypatch):
+    out = tmp_path / "keep.mcap"
+    out.write_bytes(b"x")
+    monkeypatch.setenv("QUADFLEET_STEP_LOOP", "compiled")
+    sc = load_scenario("paper-sim1", ["duration=0.01", 'timing.scheme="jacobi"'])
+    with pytest.raises(ScenarioError, match="scheme jacobi"):
+        run_scenario(sc, out, handle_signals=False)
+    assert not out.exists()
+
+
 def test_uncovered_runs_take_the_master_and_say_why(tmp_path, monkeypatch):
     monkeypatch.setenv("QUADFLEET_STEP_LOOP", "auto")
     sc = load_scenario("paper-sim1", ["duration=0.01", 'timing.scheme="jacobi"'])
