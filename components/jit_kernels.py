@@ -721,14 +721,16 @@ PLANT_FAILED = 4  # the plant's health check failed in this step (its outputs ar
 
 
 @_inline
-def _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+def _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks):
     """The run log's rows of the step ``[t, t + h]``: :data:`FULL` when a staging table filled up, else 0.
 
-    Each staged topic ``i`` whose label time (``t``, or ``t + h`` where ``end_label``) is a multiple of
-    ``every[i]`` steps takes row ``counts[i]`` of ``stages[i]``: column ``c`` of it is the label time
+    ``stages`` holds every topic's staging table, (rows, width) row-major from ``table_off[i]`` (one
+    flat buffer, so the kernels' signature, and their compiled code, do not depend on the number of
+    topics). Each staged topic ``i`` whose label time (``t``, or ``t + h`` where ``end_label``) is a
+    multiple of ``every[i]`` steps takes row ``counts[i]`` of its table: column ``c`` of it is the label time
     (``g_block < 0``) or ``blocks[g_block][g_word]`` over ``g_ptr[i] : g_ptr[i + 1]`` (every output as
     8-byte words): what the runner's Python staging (``mcap_log._StagedTopic``) writes, one value
-    copied once. Inlined into the block loops (a call would copy the tuples of arrays every step);
+    copied once. Inlined into the block loops (a call would copy the tuple of arrays every step);
     :func:`stage_step` is the master path's entry point.
     """
     flags = 0
@@ -736,20 +738,20 @@ def _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, 
         label = t + h if end_label[i] else t
         if int(np.rint(label / h)) % every[i] != 0:
             continue
-        row = stages[i][counts[i]]
+        base = table_off[i] + counts[i] * (g_ptr[i + 1] - g_ptr[i]) - g_ptr[i]
         for c in range(g_ptr[i], g_ptr[i + 1]):
             b = g_block[c]
-            row[c - g_ptr[i]] = label if b < 0 else blocks[b][g_word[c]]
+            stages[base + c] = label if b < 0 else blocks[b][g_word[c]]
         counts[i] += 1
-        if counts[i] == stages[i].shape[0]:
+        if counts[i] == rows:
             flags |= FULL
     return flags
 
 
 @_jit
-def stage_step(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+def stage_step(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks):
     """:func:`_stage_rows` for the master path (``cosim.staging``): one call per communication step."""
-    return _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+    return _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks)
 
 
 @_inline
@@ -786,7 +788,7 @@ def _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tin
 @_jit
 def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args, inner_branch,
               plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny,
-              stages, counts, g_block, g_word, g_ptr, every, end_label, blocks):  # fmt: skip
+              stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks):  # fmt: skip
     """Steps ``k0, k0 + 1, ...`` (times ``t0 + k h``) of the AFTNTSC system until ``k_stop`` or a step
     that raises a flag.
 
@@ -815,7 +817,7 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
                     return k, PLANT_FAILED, failed
             else:
                 leader_outputs(t + h, *leader_args)
-        flags = _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags = _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks)
         flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
         if flags:
             return k + 1, flags, -1
@@ -825,8 +827,8 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
 @_jit
 def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args,
                         inner_branch, plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound,
-                        mon_slack, mon_tiny, stages, counts, g_block, g_word, g_ptr, every, end_label,
-                        blocks):  # fmt: skip
+                        mon_slack, mon_tiny, stages, table_off, rows, counts, g_block, g_word, g_ptr, every,
+                        end_label, blocks):  # fmt: skip
     """:func:`run_block` for the CCFC and FTC baselines: ``consensus_outer_step`` and
     ``tracking_inner_step`` (whose ``branch`` output stays 0) in place of the AFTNTSC kernels."""
     for k in range(k0, k_stop):
@@ -843,7 +845,7 @@ def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, 
                     return k, PLANT_FAILED, failed
             else:
                 leader_outputs(t + h, *leader_args)
-        flags = _stage_rows(t, h, stages, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags = _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks)
         flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
         if flags:
             return k + 1, flags, -1

@@ -156,6 +156,13 @@ class _StagedTopic:
         if len(self._tables) == 1:
             self._tables.append(np.zeros_like(self.stage))
 
+    def use_tables(self, tables: list[np.ndarray]) -> None:
+        """Stage into ``tables`` (views owned by ``cosim.staging``; the first one current, rows kept)."""
+        self._tables = list(tables)
+        self._active = 0
+        self.stage = self._tables[0]
+        self.stage_int = self.stage.view(np.int64)
+
 
 def write_block(writer: FastMcapWriter, channel: int, stage: np.ndarray, m: int, sequence: int) -> None:
     """Write the first ``m`` rows of a staging table as one block; log times are the ``t`` fields in whole ns.
@@ -484,7 +491,7 @@ class RunLog:
         self._ops: queue.Queue | None = None  # the writer thread's work (start_writer_thread)
         self._op_error: BaseException | None = None
         self._op_error_raised = False
-        self._table_set = 0  # which of each topic's two staging tables is filling (writer thread)
+        self.table_set = 0  # which of each topic's two staging tables is filling (writer thread)
         self._tables_free = [threading.Event(), threading.Event()]
         for ev in self._tables_free:
             ev.set()
@@ -562,12 +569,12 @@ class RunLog:
             for topic in self._staged:
                 topic.flush(self.writer)
         else:
-            cur = self._table_set
+            cur = self.table_set
             jobs = [topic.take() for topic in self._staged]
             self._tables_free[cur].clear()
             self._submit(lambda: self._write_blocks(jobs, cur))
-            self._table_set = 1 - cur
-            self._tables_free[self._table_set].wait()  # their previous contents are in the file
+            self.table_set = 1 - cur
+            self._tables_free[self.table_set].wait()  # their previous contents are in the file
         self._full = False
         if staging is not None:
             staging.push()

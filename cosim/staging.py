@@ -69,9 +69,22 @@ class CompiledStaging:
             every.append(log_every if kind == "signals" else vehicle_every)
             end.append(getattr(comps[name], "OUTPUTS_AT", "start") == "end")
         self.counts = np.zeros(len(self.topics), dtype=np.int64)
+        # every topic's two staging tables (the second for the log's writer thread) as row-major views of
+        # two flat buffers, their current rows copied over
+        rows = self.topics[0].stage.shape[0]
+        sizes = [rows * t.stage.shape[1] for t in self.topics]
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.flat = [np.zeros(sum(sizes)), np.zeros(sum(sizes))]
+        for topic, off, size in zip(self.topics, offsets, sizes):
+            if topic.stage.shape[0] != rows:
+                raise ValueError("staged topics with different numbers of rows")
+            views = [f[off : off + size].reshape(topic.stage.shape) for f in self.flat]
+            views[0][...] = topic.stage
+            topic.use_tables(views)
+        self.log = log
         ints = (np.array(a, dtype=np.int64) for a in (g_block, g_word, g_ptr, every))
         #: the kernel's arguments after (t, h)
-        self.args = (tuple(t.stage for t in self.topics), self.counts, *ints, np.array(end, dtype=bool),
+        self.args = (self.flat[0], offsets, rows, self.counts, *ints, np.array(end, dtype=bool),
                      tuple(_words(a) for a in blocks))  # fmt: skip
 
     def attach(self, log) -> None:
@@ -83,7 +96,7 @@ class CompiledStaging:
         """The topics' counts and current tables into the kernel's arguments (after the log wrote them)."""
         for i, topic in enumerate(self.topics):
             self.counts[i] = topic.count
-        self.args = (tuple(t.stage for t in self.topics), *self.args[1:])
+        self.args = (self.flat[self.log.table_set], *self.args[1:])
 
     def pull(self) -> None:
         for i, topic in enumerate(self.topics):
