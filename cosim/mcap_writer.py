@@ -103,29 +103,35 @@ class FastMcapWriter:
         self._write(rec)
         return cid
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
-        chunk = self._chunk
-        if not chunk:
-            self._chunk_start = log_time
-            self._chunk_end = log_time
-        elif log_time < self._chunk_start:
-            self._chunk_start = log_time
-        if log_time > self._chunk_end:
-            self._chunk_end = log_time
+    def _chunk_index_of(self, channel_id: int, t_first: int, t_last: int) -> list:
+        """Before messages of ``channel_id`` with log times in [t_first, t_last] join the current chunk:
+        widen the chunk's time range and return the channel's message index list in this chunk."""
+        if not self._chunk:
+            self._chunk_start, self._chunk_end = t_first, t_last
+        self._chunk_start = min(self._chunk_start, t_first)
+        self._chunk_end = max(self._chunk_end, t_last)
         idx = self._chunk_index.get(channel_id)
         if idx is None:
             idx = self._chunk_index[channel_id] = []
-        idx.append((log_time, len(chunk)))
+        return idx
+
+    def _added(self, channel_id: int, m: int, t_first: int, t_last: int) -> None:
+        """After ``m`` messages joined the chunk: the statistics, and the chunk written when it is full."""
+        self._channel_counts[channel_id] += m
+        self._message_count += m
+        if self._start_time is None or t_first < self._start_time:
+            self._start_time = t_first
+        if t_last > self._end_time:
+            self._end_time = t_last
+        if len(self._chunk) >= self._chunk_size:
+            self._flush_chunk()
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        chunk = self._chunk
+        self._chunk_index_of(channel_id, log_time, log_time).append((log_time, len(chunk)))
         chunk += _MSG_HEAD.pack(OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
         chunk += data
-        self._channel_counts[channel_id] += 1
-        self._message_count += 1
-        if self._start_time is None or log_time < self._start_time:
-            self._start_time = log_time
-        if log_time > self._end_time:
-            self._end_time = log_time
-        if len(chunk) >= self._chunk_size:
-            self._flush_chunk()
+        self._added(channel_id, 1, log_time, log_time)
 
     def add_message_block(
         self, channel_id: int, log_times: np.ndarray, payloads: np.ndarray, first_sequence: int, prefix: bytes = b""
@@ -164,25 +170,10 @@ class FastMcapWriter:
         raw[:, 31 + len(prefix) :] = payloads
         chunk = self._chunk
         t_first, t_last = int(times[0]), int(times[-1])
-        if not chunk:
-            self._chunk_start = t_first
-            self._chunk_end = t_last
-        self._chunk_start = min(self._chunk_start, t_first)
-        self._chunk_end = max(self._chunk_end, t_last)
         offsets = len(chunk) + np.arange(m, dtype=np.int64) * record
-        idx = self._chunk_index.get(channel_id)
-        if idx is None:
-            idx = self._chunk_index[channel_id] = []
-        idx.append(np.stack([times, offsets], axis=1).astype("<u8"))
+        self._chunk_index_of(channel_id, t_first, t_last).append(np.stack([times, offsets], axis=1).astype("<u8"))
         chunk += memoryview(raw).cast("B")
-        self._channel_counts[channel_id] += m
-        self._message_count += m
-        if self._start_time is None or t_first < self._start_time:
-            self._start_time = t_first
-        if t_last > self._end_time:
-            self._end_time = t_last
-        if len(chunk) >= self._chunk_size:
-            self._flush_chunk()
+        self._added(channel_id, m, t_first, t_last)
 
     def _flush_chunk(self) -> None:
         """Close the current chunk and write it."""
