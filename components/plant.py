@@ -560,9 +560,15 @@ class QuadrotorPlant(Component):
         """:meth:`_step` in one ``jit_kernels.plant_step`` call (see ``jit``); the state is updated in place."""
         failed = self._kernels.plant_step(t, h, *self.compiled_step_args())
         if failed >= 0:
-            hs = h / self.params["substeps"]
-            tol = self.params["quaternion_drift_tolerance"]
-            raise DivergenceError(t + failed * hs + hs, self._diagnose(self._k_xn, tol))
+            raise self.compiled_failure(t, h, failed)
+
+    def compiled_failure(self, t: float, h: float, substep: int) -> DivergenceError:
+        """The error of a ``plant_step`` that failed in ``substep`` of [t, t + h] (its state left in the
+        scratch buffer), at the end of that sub-step as :meth:`_step` names it; also the compiled loop's."""
+        hs = h / self.params["substeps"]
+        return DivergenceError(
+            t + substep * hs + hs, self._diagnose(self._k_xn, self.params["quaternion_drift_tolerance"])
+        )
 
     def compiled_step_args(self) -> tuple:
         """The arguments of ``jit_kernels.plant_step`` after (t, h): the live state, scratch, inputs, outputs.

@@ -30,7 +30,7 @@ from types import ModuleType
 import numpy as np
 
 from quadfleet.components import jit
-from quadfleet.errors import DivergenceError, ScenarioError
+from quadfleet.errors import ScenarioError
 
 ENV = "QUADFLEET_STEP_LOOP"
 MODES = ("auto", "master", "compiled")
@@ -125,11 +125,7 @@ class CompiledLoop:
             )  # fmt: skip
             if flags & plant_failed:
                 self._stepped_until(k_new, before_plant=True)
-                plant = self.plant
-                hs = h / plant.params["substeps"]
-                t = t0 + k_new * h
-                tol = plant.params["quaternion_drift_tolerance"]
-                raise DivergenceError(t + substep * hs + hs, plant._diagnose(plant._k_xn, tol))
+                raise self.plant.compiled_failure(t0 + k_new * h, h, substep)
             k = k_new
             self._stepped_until(k)
             if flags & full:

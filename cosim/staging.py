@@ -109,9 +109,10 @@ class CompiledStaging:
 
 def compiled_staging(log, system, master, log_every: int, vehicle_every: int) -> CompiledStaging | None:
     """A :class:`CompiledStaging` for this run, or None where the Python staging must do (module docstring)."""
-    if jit.kernels() is None or any(master.rates[n] != 1 for n in system.order):
+    kernels = jit.kernels()
+    if kernels is None or any(master.rates[n] != 1 for n in system.order):
         return None
     try:
-        return CompiledStaging(log, system.components, log_every, vehicle_every, jit.kernels())
+        return CompiledStaging(log, system.components, log_every, vehicle_every, kernels)
     except ValueError:
         return None
