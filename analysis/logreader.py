@@ -26,7 +26,7 @@ import numpy as np
 import orjson
 import tomllib
 
-from quadfleet.analysis.mcapscan import ChannelInfo, DamagedRecord, McapScanner, NotMcapError
+from quadfleet.analysis.mcapscan import DECOMPRESS_THREADS, ChannelInfo, DamagedRecord, McapScanner, NotMcapError
 from quadfleet.cosim import cdr
 from quadfleet.errors import QuadfleetError
 
@@ -397,8 +397,11 @@ def read_log(
     path: str | Path,
     fields: Mapping[str, Iterable[str]],
     collect: Iterable[str] = (EVENTS,),
+    threads: int = DECOMPRESS_THREADS,
 ) -> LogData:
     """Decode ``fields[topic]`` of every topic asked for and the whole messages of ``collect``.
+
+    ``threads``: decompression threads (:class:`~quadfleet.analysis.mcapscan.McapScanner`; 0: none).
 
     Raises :class:`LogFormatError` if the file is missing or not MCAP. A truncated or damaged file is
     read up to the first unreadable record; :attr:`LogData.warnings` says where it stopped.
@@ -434,7 +437,7 @@ def read_log(
         return None
 
     try:
-        res = McapScanner(path, select).scan()
+        res = McapScanner(path, select, threads).scan()
     except NotMcapError as exc:
         raise LogFormatError(str(exc)) from None
     except OSError as exc:

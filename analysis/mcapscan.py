@@ -22,15 +22,16 @@ from __future__ import annotations
 
 import mmap
 import struct
-import zlib
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+
+from quadfleet.checksum import crc32
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -163,7 +164,7 @@ def _decompress(compression: str, payload: memoryview, size: int, crc: int) -> b
     """A chunk's records; raises DamagedRecord if they do not decompress or fail their CRC (0 = none).
 
     The CRC is always checked: zstd does not detect every corruption of a frame by itself. It runs in
-    the decompression thread, beside the Python-level work of the main thread.
+    the decompression thread (if any), beside the Python-level work of the main thread.
     """
     try:
         if compression == "zstd":
@@ -184,7 +185,7 @@ def _decompress(compression: str, payload: memoryview, size: int, crc: int) -> b
         raise DamagedRecord(f"chunk does not decompress ({exc})") from None
     if len(data) != size:
         raise DamagedRecord(f"chunk decompresses to {len(data)} bytes, its header says {size}")
-    if crc and zlib.crc32(data) != crc:
+    if crc and crc32(data) != crc:
         raise DamagedRecord("chunk fails its CRC check")
     return data
 
@@ -264,18 +265,43 @@ def index_spans(data: bytes, indexes: list[tuple[int, np.ndarray]]) -> IndexedCh
     return IndexedChunk(cids, bounds, offs + MESSAGE_PAYLOAD_OFFSET, ends, times)
 
 
+class _InlineExecutor:
+    """The ``submit`` of an executor that runs each job at once, in the caller's thread: for processes
+    whose cores are already busy (Monte Carlo workers), where a decompression thread only competes."""
+
+    def __enter__(self) -> _InlineExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def submit(self, fn: Callable, *args: object) -> Future:
+        fut: Future = Future()
+        try:
+            fut.set_result(fn(*args))
+        except BaseException as exc:  # handed to the consumer, like a pool's future
+            fut.set_exception(exc)
+        return fut
+
+
 class McapScanner:
     """One front-to-back pass over an MCAP file.
 
     ``select(channel)`` is called once per channel as its record is met and returns the sink for that
     channel's messages, or ``None`` to skip them. Sinks may raise :class:`DamagedRecord` for a payload
-    they cannot read: the scan then stops there, like for a damaged record.
+    they cannot read: the scan then stops there, like for a damaged record. ``threads``: how many
+    threads decompress chunks ahead of the consumer; 0 decompresses each chunk in the calling thread.
     """
 
-    def __init__(self, path: str | Path, select: Callable[[ChannelInfo], MessageSink | None], verify_crc: bool = False):
+    def __init__(
+        self,
+        path: str | Path,
+        select: Callable[[ChannelInfo], MessageSink | None],
+        threads: int = DECOMPRESS_THREADS,
+    ):
         self.path = Path(path)
         self.select = select
-        self.verify_crc = verify_crc
+        self.threads = threads
         self.result = ScanResult()
         self._schemas: dict[int, tuple[str, str, bytes]] = {}
         self._sinks: dict[int, MessageSink] = {}
@@ -389,7 +415,12 @@ class McapScanner:
             pos += 8
             if pos + dlen > end:
                 raise DamagedRecord("chunk records run past the end of the chunk")
-            data = _decompress(compression, view[pos : pos + dlen], usize, crc)
+            payload = view[pos : pos + dlen]
+            try:
+                data = _decompress(compression, payload, usize, crc)
+            finally:
+                # released at once: a failed job's traceback keeps its frames, which must not pin the mmap
+                payload.release()
             try:
                 indexes = [parse_message_index(buf, s, e) for s, e in index_records]
             except (DamagedRecord, struct.error, ValueError):
@@ -397,7 +428,7 @@ class McapScanner:
             return data, index_spans(data, indexes)
 
         pending: deque = deque()
-        with ThreadPoolExecutor(max_workers=DECOMPRESS_THREADS) as pool:
+        with ThreadPoolExecutor(max_workers=self.threads) if self.threads > 0 else _InlineExecutor() as pool:
             chunk_items = iter(chunk_jobs)
 
             def refill() -> None:

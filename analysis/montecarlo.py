@@ -277,7 +277,7 @@ def prepare_study(settings: StudySettings, outdir: str | Path) -> Study:
 
 def _measure(path: Path, task: RunTask) -> dict[str, Any]:
     """The run's metrics from its log through the analysis library (never from the simulation)."""
-    run = load_run(path)
+    run = load_run(path, threads=0)  # the workers keep the cores busy: a decompression thread only competes
     rep = analyze_run(run, task.threshold, task.window, task.attitude_threshold)
     err = metrics.global_error(run.formation_error_norm)
     by_threshold = {f"{d:g}": metrics.settling(run.t, err, d, task.window).time for d in task.thresholds}

@@ -25,6 +25,7 @@ from quadfleet.analysis.logreader import (
     Series,
     read_log,
 )
+from quadfleet.analysis.mcapscan import DECOMPRESS_THREADS
 from quadfleet.analysis.metrics import formation_error_series, row_norm
 
 #: fields every analysis needs, and the ones the report uses when the log has them
@@ -162,8 +163,11 @@ def _obstacles(scenario: dict | None) -> list[dict]:
     return out
 
 
-def load_run(path: str | Path, extra: Mapping[str, Iterable[str]] | None = None) -> RunSeries:
-    """Read a log and build its :class:`RunSeries`; ``extra`` asks for more fields per topic (plots).
+def load_run(
+    path: str | Path, extra: Mapping[str, Iterable[str]] | None = None, threads: int = DECOMPRESS_THREADS
+) -> RunSeries:
+    """Read a log and build its :class:`RunSeries`; ``extra`` asks for more fields per topic (plots);
+    ``threads``: decompression threads (0: decompress in the calling thread).
 
     Raises :class:`~quadfleet.analysis.logreader.LogFormatError` for a file that is not MCAP, lacks
     the plant or leader signals or the scenario metadata, or whose offsets do not fit the fleet.
@@ -172,7 +176,7 @@ def load_run(path: str | Path, extra: Mapping[str, Iterable[str]] | None = None)
     for spec in (REQUIRED_FIELDS, REPORT_FIELDS, extra or {}):
         for topic, names in spec.items():
             want.setdefault(topic, set()).update(names)
-    log = read_log(path, want)
+    log = read_log(path, want, threads=threads)
     plant = log.require(SIGNALS_PLANT, "position")
     leader = log.require(SIGNALS_LEADER, "leader_position")
     if log.scenario is None:

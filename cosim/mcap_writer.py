@@ -13,11 +13,12 @@ reference ``mcap`` reader, with CRC validation, and compare against the referenc
 from __future__ import annotations
 
 import struct
-import zlib
 from typing import BinaryIO
 
 import numpy as np
 import zstandard
+
+from quadfleet.checksum import crc32
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -74,7 +75,7 @@ class FastMcapWriter:
 
     def _write(self, data: bytes) -> None:
         self._out.write(data)
-        self._crc = zlib.crc32(data, self._crc)
+        self._crc = crc32(data, self._crc)
         self._pos += len(data)
 
     def start(self, profile: str = "", library: str = "quadfleet") -> None:
@@ -188,7 +189,7 @@ class FastMcapWriter:
         """Compress and write one chunk, its message indexes, and remember its chunk index record."""
         comp = self._zstd.compress(raw)
         head = (
-            struct.pack("<QQQI", chunk_start, chunk_end, len(raw), zlib.crc32(raw))
+            struct.pack("<QQQI", chunk_start, chunk_end, len(raw), crc32(raw))
             + _string("zstd")
             + struct.pack("<Q", len(comp))
         )
@@ -277,7 +278,7 @@ class FastMcapWriter:
         footer_head = struct.pack("<BQ", OP_FOOTER, 20) + struct.pack(
             "<QQ", summary_start if summary else 0, offsets_start if summary_parts else 0
         )
-        crc = zlib.crc32(bytes(summary) + footer_head)
+        crc = crc32(bytes(summary) + footer_head)
         self._write(bytes(summary))
         self._write(footer_head + struct.pack("<I", crc))
         self._write(MAGIC)

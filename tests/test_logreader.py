@@ -147,14 +147,15 @@ def test_unchunked_out_of_order_and_late_channels(tmp_path):
         assert np.array_equal(log.series["/signals/leader"]["leader_position"], [[1.0, 2.0, 3.0]])
 
 
-def test_truncated_log_is_read_up_to_the_cut(tmp_path):
+@pytest.mark.parametrize("threads", [0, 1])  # decompressed in the caller or a thread
+def test_truncated_log_is_read_up_to_the_cut(tmp_path, threads):
     path = tmp_path / "run.mcap"
     ref = _random_run(path, n_t=20000, n=6)
     full = path.read_bytes()
     for frac in (0.3, 0.77):
         cut = tmp_path / f"cut{frac}.mcap"
         cut.write_bytes(full[: int(len(full) * frac)])
-        log = read_log(cut, WANT)
+        log = read_log(cut, WANT, threads=threads)
         assert not log.complete
         assert log.warnings and "truncated" in log.warnings[0]
         assert log.run is None and log.scenario["name"] == "reader-test"  # scenario metadata is at the start
@@ -165,7 +166,8 @@ def test_truncated_log_is_read_up_to_the_cut(tmp_path):
         assert np.array_equal(s["position"], ref["position"][:k], equal_nan=True)
 
 
-def test_damaged_chunk_stops_the_scan_there(tmp_path):
+@pytest.mark.parametrize("threads", [0, 1])  # decompressed in the caller or a thread
+def test_damaged_chunk_stops_the_scan_there(tmp_path, threads):
     path = tmp_path / "run.mcap"
     ref = _random_run(path, n_t=20000, n=6)
     data = bytearray(path.read_bytes())
@@ -173,7 +175,7 @@ def test_damaged_chunk_stops_the_scan_there(tmp_path):
     data[mid : mid + 64] = bytes(range(64))  # garbage inside a compressed chunk
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    log = read_log(bad, WANT)
+    log = read_log(bad, WANT, threads=threads)
     assert not log.complete
     assert any("stopped reading" in w for w in log.warnings)
     s = log.series["/signals/plant"]
@@ -228,7 +230,8 @@ def test_non_numeric_field_is_a_format_error(tmp_path):
         read_log(path, {"/signals/plant": ["position"]})
 
 
-def test_crc_mismatch_in_an_uncompressed_chunk(tmp_path):
+@pytest.mark.parametrize("threads", [0, 1])  # decompressed in the caller or a thread
+def test_crc_mismatch_in_an_uncompressed_chunk(tmp_path, threads):
     pos = np.arange(3000, dtype=float).reshape(500, 2, 3) + 0.25
     msgs = [("/signals/plant", k, _message(k * 1e-9, pos[k].tolist(), "compact")) for k in range(500)]
     path = tmp_path / "plain.mcap"
@@ -239,7 +242,7 @@ def test_crc_mismatch_in_an_uncompressed_chunk(tmp_path):
     data[k] = ord("7")
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    log = read_log(bad, {"/signals/plant": ["position"]})
+    log = read_log(bad, {"/signals/plant": ["position"]}, threads=threads)
     assert any("CRC" in w for w in log.warnings)
     s = log.series["/signals/plant"]
     assert 0 < len(s) < 250 and np.array_equal(s["position"], pos[: len(s)])

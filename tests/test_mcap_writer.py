@@ -85,3 +85,22 @@ def test_truncated_file_is_readable_up_to_last_chunk():
         pass
     assert len(got) > 100
     assert got == sorted(got)
+
+
+def test_checksum_is_the_zlib_crc32_on_every_buffer_type():
+    """The fast CRC must be zlib's polynomial (MCAP readers check it), chained and on any buffer."""
+    import zlib
+
+    import numpy as np
+
+    from quadfleet.checksum import crc32
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 7, 64, 1000, 1 << 20):
+        data = rng.integers(0, 256, size=n, dtype=np.uint8).tobytes()
+        assert crc32(data) == zlib.crc32(data)
+        assert crc32(bytearray(data)) == zlib.crc32(data)
+        assert crc32(memoryview(data)[1:]) == zlib.crc32(data[1:])
+        half = n // 2
+        assert crc32(data[half:], crc32(data[:half])) == zlib.crc32(data)
+    assert crc32(b"123456789") == 0xCBF43926  # the CRC-32/ISO-HDLC check value
