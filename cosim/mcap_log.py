@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import queue
+import sys
 import threading
 from collections import deque
 from pathlib import Path
@@ -70,6 +71,11 @@ def vehicle_layout(comp: Component, names: list[str]) -> tuple[cdr.CdrLayout, st
 STAGE_ROWS = 1024
 #: operations the writer thread may have pending before the caller waits (start_writer_thread)
 WRITER_QUEUE = 64
+#: the interpreter's switch interval while the writer thread runs (Python's default is 5 ms). The main
+#: thread returning from a kernel waits for the GIL until the writer thread yields it, up to this long.
+#: Measured (30 s paper-sim1 runs, in-process, interleaved, best/median of 7): 5 ms 0.530/0.630 s,
+#: 0.5 ms 0.514/0.638, 0.2 ms 0.445/0.549, 0.1 ms 0.523/0.581
+WRITER_SWITCH_INTERVAL = 0.0002
 #: uncompressed size at which the writer closes a chunk
 CHUNK_BYTES = 1024 * 1024
 #: zstd level of the log's chunks. Measured on the chunks of a 20 s paper-sim1 log (93 MB, one idle core,
@@ -593,7 +599,8 @@ class RunLog:
 
         Pays when the caller leaves the GIL free most of the time, as the compiled loop does (its numba
         kernels release it): the log's Python work, zstd and the file writes overlap with the steps. A
-        Python-bound caller would only lose to the thread switching (docs/performance.md).
+        Python-bound caller would only lose to the thread switching (docs/performance.md). While it
+        runs, the switch interval is :data:`WRITER_SWITCH_INTERVAL`.
         """
         if self._ops is not None:
             return
@@ -601,6 +608,8 @@ class RunLog:
             topic.add_second_table()
         self._ops = queue.Queue(maxsize=WRITER_QUEUE)
         self._thread = threading.Thread(target=self._writer_loop, name="quadfleet-log", daemon=True)
+        self._switch_interval = sys.getswitchinterval()  # restored when the thread stops
+        sys.setswitchinterval(min(self._switch_interval, WRITER_SWITCH_INTERVAL))
         self._thread.start()
 
     def _writer_loop(self) -> None:
@@ -632,6 +641,7 @@ class RunLog:
             self._ops.put(None)
             self._thread.join()
             self._ops = None
+            sys.setswitchinterval(self._switch_interval)
 
     # --- per-step logging ---------------------------------------------------------------------------
     def log_signals(self, name: str, t: float) -> None:

@@ -165,13 +165,29 @@ def test_the_log_writer_thread_changes_no_byte(tmp_path, monkeypatch):
     """The compiled loop's log written on the writer thread (default) and synchronously: the same file."""
     monkeypatch.setenv("QUADFLEET_STEP_LOOP", "compiled")
     sc = load_scenario("paper-sim1", ["duration=2.5"])
+    import sys
+
+    from quadfleet.cosim import mcap_log
+
+    seen = []
+    scene = mcap_log.RunLog.log_scene
+    monkeypatch.setattr(
+        mcap_log.RunLog, "log_scene", lambda self, *a: (seen.append(sys.getswitchinterval()), scene(self, *a))
+    )
+    before = sys.getswitchinterval()
     run_scenario(sc, tmp_path / "thread.mcap", handle_signals=False, background_log=True)
+    assert sys.getswitchinterval() == before  # the writer thread's short switch interval is undone
+    short = min(before, mcap_log.WRITER_SWITCH_INTERVAL)
+    assert len(seen) > 2 and seen[0] == before  # the first scene comes before the thread starts
+    assert all(abs(x - short) < 1e-9 for x in seen[1:])
     run_scenario(sc, tmp_path / "sync.mcap", handle_signals=False, background_log=False)
     assert (tmp_path / "thread.mcap").read_bytes() == (tmp_path / "sync.mcap").read_bytes()
 
 
 def test_a_failure_on_the_writer_thread_reaches_the_run(tmp_path, monkeypatch):
     """A write that fails on the thread (here: the second block of staged messages) stops the run with it."""
+    import sys
+
     from quadfleet.cosim import mcap_log
 
     monkeypatch.setenv("QUADFLEET_STEP_LOOP", "compiled")
@@ -186,6 +202,8 @@ def test_a_failure_on_the_writer_thread_reaches_the_run(tmp_path, monkeypatch):
 
     monkeypatch.setattr(mcap_log, "write_block", failing)
     sc = load_scenario("paper-sim1", ["duration=5"])
+    before = sys.getswitchinterval()
     with pytest.raises(OSError, match="No space left"):
         run_scenario(sc, tmp_path / "full.mcap", handle_signals=False, background_log=True)
     assert calls["n"] > 20  # the failing write happened on the thread and reached the runner once
+    assert sys.getswitchinterval() == before
