@@ -47,6 +47,18 @@ def timed(args: list[str]) -> tuple[float, float]:
     return float(wall), float(rss)
 
 
+def bytecode_state() -> str:
+    """Whether quadfleet's modules have bytecode (an editable install has none until Python writes it,
+    which it never does where PYTHONDONTWRITEBYTECODE is set: then every process compiles the sources)."""
+    import importlib.util
+
+    import quadfleet.cosim.runner as runner
+
+    cached = Path(importlib.util.cache_from_source(runner.__file__)).is_file()
+    env = " (PYTHONDONTWRITEBYTECODE is set)" if sys.flags.dont_write_bytecode else ""
+    return ("present" if cached else "absent: compiled from source in every process") + env
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=1)
@@ -59,6 +71,7 @@ def main() -> None:
     log = str(tmp / "run.mcap")
     load = Path("/proc/loadavg")
     print(f"load average before: {' '.join(load.read_text().split()[:3]) if load.exists() else '?'}")
+    print(f"quadfleet's bytecode: {bytecode_state()}")
     timed(["run", "-q", "--set", "duration=1", "-o", log])  # numba caches
     if "fmi3" not in skip:
         timed(["run", "-q", "--set", "duration=0.01", *FMU3, "-o", log])  # FMUs built, unpacked, kernels cached
