@@ -762,46 +762,68 @@ def _copy_in(r, copy_dst, copy_src, copy_ptr):
 
 
 @_inline
-def _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny):
-    """:data:`MONITOR` when ``SafetyMonitor.check``'s movement bound cannot exclude a crash, else 0."""
+def _monitor_flag(mon_p, mon_ref, mon_margins, mon_slack, mon_tiny):
+    """:data:`MONITOR` when ``SafetyMonitor.check``'s movement bound cannot exclude a crash, else 0.
+
+    The bound is the largest displacement of one follower, ``max_j |p_j - ref_j|`` (NaN if any is
+    not finite): always the tightest form here, where it costs what the sum of all squared
+    displacements costs. ``SafetyMonitor.check`` may use that looser sum; it then also finds that the
+    bound does not hold, so the flag never skips a test the master path would run to a crash.
+    """
     moved2 = 0.0
     n = mon_p.shape[0]
-    if mon_sum_bound:
-        for j in range(n):
-            for c in range(3):
-                d = mon_p[j, c] - mon_ref[j, c]
-                moved2 += d * d
-    else:
-        for j in range(n):
-            row2 = 0.0
-            for c in range(3):
-                d = mon_p[j, c] - mon_ref[j, c]
-                row2 += d * d
-            if row2 > moved2 or row2 != row2:
-                moved2 = row2
+    for j in range(n):
+        row2 = 0.0
+        for c in range(3):
+            d = mon_p[j, c] - mon_ref[j, c]
+            row2 += d * d
+        if row2 > moved2 or row2 != row2:
+            moved2 = row2
     moved = math.sqrt(moved2) * (1.0 + mon_slack) + mon_tiny
     if not (moved < mon_margins[0] and moved < mon_margins[1]):
         return MONITOR
     return 0
 
 
+@_inline
+def _scene_state(k, scene_every, scene_rows, n_scene, p, q, leader):
+    """After step ``k``: at a scene update (``k + 1`` a multiple of ``scene_every``), the states the 3D
+    scene shows (positions, quaternions, leader position) as row ``n_scene`` of ``scene_rows``, so the
+    block runs on while Python writes the scene later. Returns the rows filled."""
+    if (k + 1) % scene_every != 0:
+        return n_scene
+    row = scene_rows[n_scene]
+    n = p.shape[0]
+    for j in range(n):
+        for c in range(3):
+            row[3 * j + c] = p[j, c]
+        for c in range(4):
+            row[3 * n + 4 * j + c] = q[j, c]
+    for c in range(3):
+        row[7 * n + c] = leader[c]
+    return n_scene + 1
+
+
 @_jit
 def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args, inner_branch,
-              plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny,
-              stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks):  # fmt: skip
+              plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_slack, mon_tiny, scene_every, scene_rows,
+              scene_q, scene_leader, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label,
+              blocks):  # fmt: skip
     """Steps ``k0, k0 + 1, ...`` (times ``t0 + k h``) of the AFTNTSC system until ``k_stop`` or a step
     that raises a flag.
 
     Per step, for each role in ``order``: its incoming transfers ``copy_dst[c][:] = copy_src[c]`` for
     ``c`` in ``copy_ptr[role] : copy_ptr[role + 1]`` (the master's copy plan, flattened views), then its
     kernel (``outer_step_force``, ``inner_step``, ``plant_step``, ``leader_outputs``). Then the log rows
-    (:func:`_stage_rows`) and the safety monitor's movement bound (``SafetyMonitor.check`` without its
-    exact part).
+    (:func:`_stage_rows`), the safety monitor's movement bound (``SafetyMonitor.check`` without its
+    exact part) and, every ``scene_every`` steps, the scene's states (:func:`_scene_state`; the caller
+    leaves room for every scene update before ``k_stop``).
 
-    Returns ``(k, flags, substep)``: the next step to run, the flags of step ``k - 1`` (0 when
-    ``k_stop`` was reached without one) and, with ``PLANT_FAILED``, the failing plant sub-step (then
-    ``k`` is the failing step itself, which is not logged).
+    Returns ``(k, flags, substep, scenes)``: the next step to run, the flags of step ``k - 1`` (0 when
+    ``k_stop`` was reached without one), with ``PLANT_FAILED`` the failing plant sub-step (then ``k``
+    is the failing step itself, which is not logged), and the scene rows filled.
     """
+    n_scene = 0
     for k in range(k0, k_stop):
         t = t0 + k * h
         for r in order:
@@ -814,23 +836,25 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
             elif r == PLANT:
                 failed = plant_step(t, h, *plant_args)
                 if failed >= 0:
-                    return k, PLANT_FAILED, failed
+                    return k, PLANT_FAILED, failed, n_scene
             else:
                 leader_outputs(t + h, *leader_args)
         flags = _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks)
-        flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
+        flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_slack, mon_tiny)
+        n_scene = _scene_state(k, scene_every, scene_rows, n_scene, mon_p, scene_q, scene_leader)
         if flags:
-            return k + 1, flags, -1
-    return k_stop, 0, -1
+            return k + 1, flags, -1, n_scene
+    return k_stop, 0, -1, n_scene
 
 
 @_jit
 def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args,
-                        inner_branch, plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_sum_bound,
-                        mon_slack, mon_tiny, stages, table_off, rows, counts, g_block, g_word, g_ptr, every,
-                        end_label, blocks):  # fmt: skip
+                        inner_branch, plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_slack,
+                        mon_tiny, scene_every, scene_rows, scene_q, scene_leader, stages, table_off,
+                        rows, counts, g_block, g_word, g_ptr, every, end_label, blocks):  # fmt: skip
     """:func:`run_block` for the CCFC and FTC baselines: ``consensus_outer_step`` and
     ``tracking_inner_step`` (whose ``branch`` output stays 0) in place of the AFTNTSC kernels."""
+    n_scene = 0
     for k in range(k0, k_stop):
         t = t0 + k * h
         for r in order:
@@ -842,11 +866,12 @@ def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, 
             elif r == PLANT:
                 failed = plant_step(t, h, *plant_args)
                 if failed >= 0:
-                    return k, PLANT_FAILED, failed
+                    return k, PLANT_FAILED, failed, n_scene
             else:
                 leader_outputs(t + h, *leader_args)
         flags = _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks)
-        flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_sum_bound, mon_slack, mon_tiny)
+        flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_slack, mon_tiny)
+        n_scene = _scene_state(k, scene_every, scene_rows, n_scene, mon_p, scene_q, scene_leader)
         if flags:
-            return k + 1, flags, -1
-    return k_stop, 0, -1
+            return k + 1, flags, -1, n_scene
+    return k_stop, 0, -1, n_scene

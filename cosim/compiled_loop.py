@@ -17,8 +17,10 @@ log rows into the runner's own staging tables.
 
 What stays in Python, between calls of ``run_block``: writing the staged tables when one is full, the
 exact safety test when the movement bound cannot exclude a crash (``SafetyMonitor.check``), the 3D
-scene (every ``scene_every`` steps), progress, and the SIGINT/SIGTERM check (once per call: at most
-``scene_every`` steps late, ~1 ms of wall time).
+scene (a call runs through up to ``SCENE_ROWS`` scene updates and keeps their states; they are written
+after it, in the master's order), progress, and the SIGINT/SIGTERM check (once per call: at most
+``SCENE_ROWS`` scene intervals late, 800 steps at 20 Hz, ~10 ms of wall time). Fewer calls pay twice
+when the log's writer thread runs: each return from a kernel waits for the GIL.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ from quadfleet.components import jit
 from quadfleet.errors import ScenarioError
 
 ENV = "QUADFLEET_STEP_LOOP"
+#: scene updates one ``run_block`` call may pass (it keeps their states; Python writes them after it)
+SCENE_ROWS = 16
 MODES = ("auto", "master", "compiled")
 ROLES = ("outer", "inner", "plant", "leader")
 
@@ -93,17 +97,25 @@ class CompiledLoop:
         self.inner_branch = inner.outputs["branch"]
         self.staging = staging
         self.margins = np.zeros(2)
+        po = self.plant.outputs
+        self.scene_q, self.scene_leader = po["quaternion"], lo["leader_position"]
+        n = po["position"].shape[0]
+        self.scene_rows = np.zeros((SCENE_ROWS, 7 * n + 3))
 
     def run(
         self,
         n_steps: int,
         scene_every: int,
-        log_scene: Callable[[float], None],
         progress: Callable[[int, int], None] | None,
         progress_every: int,
         should_stop: Callable[[], bool],
     ) -> int:
-        """Run ``n_steps`` steps as the master and the runner's ``after_step`` would; return the steps done."""
+        """Run ``n_steps`` steps as the master and the runner's ``after_step`` would; return the steps done.
+
+        A block runs through up to :data:`SCENE_ROWS` scene updates, whose states it keeps; they are
+        written after it returns, in the order of the master path: the updates before the block's last
+        step, then that step's log tables and exact safety test, then its own update.
+        """
         from quadfleet.cosim.runner import MONITOR_SLACK, MONITOR_TINY
 
         master, monitor, log = self.master, self.monitor, self.log
@@ -114,29 +126,41 @@ class CompiledLoop:
         while k < n_steps:
             if should_stop():
                 break
-            stop = min(n_steps, (k // scene_every + 1) * scene_every)
+            stop = min(n_steps, (k // scene_every + SCENE_ROWS) * scene_every)
             if progress is not None:
                 stop = min(stop, (k // progress_every + 1) * progress_every)
             self.margins[0], self.margins[1] = monitor.obstacle_margin, monitor.pair_margin
-            k_new, flags, substep = self.block(
+            k_new, flags, substep, scenes = self.block(
                 k, stop, t0, h, self.order, *self.copy, self.outer_args, self.inner_args, self.inner_branch,
-                self.plant_args, self.leader_args, p, monitor._ref, self.margins, monitor._sum_bound,
-                MONITOR_SLACK, MONITOR_TINY, *self.staging.args,
+                self.plant_args, self.leader_args, p, monitor._ref, self.margins, MONITOR_SLACK, MONITOR_TINY,
+                scene_every, self.scene_rows, self.scene_q, self.scene_leader, *self.staging.args,
             )  # fmt: skip
+            first = (k // scene_every + 1) * scene_every  # the step of the block's first scene update
             if flags & plant_failed:
                 self._stepped_until(k_new, before_plant=True)
+                self._log_scenes(first, scene_every, 0, scenes)  # every update before the failing step
                 raise self.plant.compiled_failure(t0 + k_new * h, h, substep)
             k = k_new
             self._stepped_until(k)
+            last = scenes - 1 if k % scene_every == 0 else scenes  # the update at step k comes after its checks
+            self._log_scenes(first, scene_every, 0, last)
             if flags & full:
                 log.write_staged()
             if flags & check:
                 monitor.check(k * h, p)
-            if k % scene_every == 0:
-                log_scene(k * h)
+            self._log_scenes(first, scene_every, last, scenes)
             if progress is not None and (k % progress_every == 0 or k == n_steps):
                 progress(k, n_steps)
         return k
+
+    def _log_scenes(self, first: int, every: int, start: int, end: int) -> None:
+        """Write the block's scene updates ``start:end`` (update ``i`` is that of step ``first + i every``)."""
+        n = self.scene_q.shape[0]
+        for i in range(start, end):
+            row = self.scene_rows[i]
+            positions = row[: 3 * n].reshape(n, 3)
+            quaternions = row[3 * n : 7 * n].reshape(n, 4)
+            self.log.log_scene((first + i * every) * self.h, positions, quaternions, row[7 * n :])
 
     def _stepped_until(self, k: int, before_plant: bool = False) -> None:
         """The master's and the components' clocks as after steps ``< k``; ``before_plant``: and the
@@ -194,7 +218,7 @@ def _not_covered(system, master, monitor) -> str | None:
     from quadfleet.components.outer_common import SPARSE_MIN_AGENTS
     from quadfleet.components.plant import QuadrotorPlant
 
-    if not all(hasattr(monitor, a) for a in ("obstacle_margin", "pair_margin", "_ref", "_sum_bound")):
+    if not all(hasattr(monitor, a) for a in ("obstacle_margin", "pair_margin", "_ref")):
         return f"safety monitor {type(monitor).__name__} without SafetyMonitor's movement bound"
     kernels = jit.kernels()
     if kernels is None:

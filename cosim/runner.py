@@ -386,13 +386,10 @@ def run_scenario(
             raise
         extra["step_loop"] = step_loop
 
-        def scene_at(t: float) -> None:
-            log.log_scene(t, plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"])
-
         if loop is not None:
             if background_log:  # the loop leaves the GIL free for the log's writer thread
                 log.start_writer_thread()
-            done = loop.run(n_steps, scene_every, scene_at, progress, progress_every, lambda: stop.signum is not None)
+            done = loop.run(n_steps, scene_every, progress, progress_every, lambda: stop.signum is not None)
         else:
             done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
         if stop.signum is not None:

@@ -8,7 +8,8 @@ final metadata differs. Runs that the loop does not cover take the master and sa
 from __future__ import annotations
 
 import pytest
-from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
 
 from quadfleet.cosim import staging
 from quadfleet.cosim.runner import run_scenario
@@ -19,25 +20,34 @@ pytest.importorskip("numba")
 
 
 def _messages(path) -> tuple[list[tuple], dict[str, dict[str, str]]]:
+    """Every message (topic, log time, sequence, payload) in the order of its record in the file, and
+    the metadata records."""
+    topics: dict[int, str] = {}
+    msgs, meta = [], {}
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        msgs = [
-            (ch.topic, m.log_time, m.sequence, bytes(m.data))
-            for _s, ch, m in reader.iter_messages(log_time_order=False)
-        ]
-        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        for rec in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+            if isinstance(rec, Channel):
+                topics[rec.id] = rec.topic
+            elif isinstance(rec, Message):
+                msgs.append((topics[rec.channel_id], rec.log_time, rec.sequence, bytes(rec.data)))
+            elif isinstance(rec, Metadata):
+                meta[rec.name] = dict(rec.metadata)
     return msgs, meta
 
 
-def _both(tmp_path, monkeypatch, overrides: list[str], scenario: str = "paper-sim1"):
-    """(master result, compiled result, master log, compiled log, progress calls of each)."""
+def _both(tmp_path, monkeypatch, overrides: list[str], scenario: str = "paper-sim1", progress: bool = True):
+    """(master result, compiled result, master log, compiled log, progress calls of each).
+
+    ``progress``: with a progress callback (200 calls per run, which also end the compiled loop's
+    blocks); without one the blocks run through up to ``SCENE_ROWS`` scene updates.
+    """
     out = []
     for mode in ("master", "compiled"):
         monkeypatch.setenv("QUADFLEET_STEP_LOOP", mode)
         calls: list[tuple[int, int]] = []
         sc = load_scenario(scenario, overrides)
-        res = run_scenario(sc, tmp_path / f"{mode}.mcap", progress=lambda k, n, calls=calls: calls.append((k, n)),
-                           handle_signals=False)  # fmt: skip
+        res = run_scenario(sc, tmp_path / f"{mode}.mcap", handle_signals=False,
+                           progress=(lambda k, n, calls=calls: calls.append((k, n))) if progress else None)  # fmt: skip
         out.append((res, _messages(tmp_path / f"{mode}.mcap"), calls))
     return out
 
@@ -55,9 +65,10 @@ def _assert_same(runs) -> None:
     assert meta_c == meta_m
 
 
-def test_paper_sim1_log_is_the_masters_bit_for_bit(tmp_path, monkeypatch):
+@pytest.mark.parametrize("progress", [True, False])
+def test_paper_sim1_log_is_the_masters_bit_for_bit(tmp_path, monkeypatch, progress):
     """2.2 s: the repulsion band of followers 1 and 6, two full staging tables, 44 scene updates."""
-    runs = _both(tmp_path, monkeypatch, ["duration=2.2"])
+    runs = _both(tmp_path, monkeypatch, ["duration=2.2"], progress=progress)
     _assert_same(runs)
     topics = {m[0] for m in runs[1][1][0]}
     assert {"/signals/outer", "/signals/plant", "/vehicles/3/inner", "/scene", "/tf"} <= topics
@@ -65,7 +76,7 @@ def test_paper_sim1_log_is_the_masters_bit_for_bit(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("scenario", ["paper-sim1-ftc", "paper-sim1-ccfc"])
 def test_the_baselines_logs_are_the_masters_bit_for_bit(tmp_path, monkeypatch, scenario):
-    _assert_same(_both(tmp_path, monkeypatch, ["duration=1.2"], scenario))
+    _assert_same(_both(tmp_path, monkeypatch, ["duration=1.2"], scenario, progress=False))
 
 
 def test_other_order_and_log_cadences(tmp_path, monkeypatch):
@@ -75,8 +86,18 @@ def test_other_order_and_log_cadences(tmp_path, monkeypatch):
     _assert_same(_both(tmp_path, monkeypatch, overrides))
 
 
+def test_a_full_table_and_a_scene_update_in_the_same_step(tmp_path, monkeypatch):
+    """Scenes every 31 steps: after step 1023 the signal tables (1024 rows with the initial one) fill
+    and the scene updates; the tables are written first, as on the master path."""
+    runs = _both(tmp_path, monkeypatch, ["duration=1.1", "log.scene_rate=32.25"], progress=False)
+    _assert_same(runs)
+    msgs = runs[1][1][0]
+    k = next(i for i, m in enumerate(msgs) if m[0] == "/scene" and m[1] == 1_023_000_000)
+    assert any(m[0] == "/signals/plant" and m[1] == 1_023_000_000 for m in msgs[:k])  # the block came first
+
+
 def test_a_collision_stops_both_at_the_same_step(tmp_path, monkeypatch):
-    runs = _both(tmp_path, monkeypatch, ["duration=0.5", "safety.vehicle_radius=1.1435"])
+    runs = _both(tmp_path, monkeypatch, ["duration=0.5", "safety.vehicle_radius=1.1435"], progress=False)
     _assert_same(runs)
     assert runs[1][0].status == "diverged" and "followers 1 and 6 collided" in runs[1][0].reason
 
@@ -103,6 +124,24 @@ def test_clocks_after_a_plant_failure_are_the_masters(tmp_path, monkeypatch):
     runs = _both(tmp_path, monkeypatch, overrides, "paper-sim1-ccfc")
     assert runs[1][0].status == "diverged" and runs[1][0].steps > 100  # the plant fails mid-run
     assert seen[0] == seen[1]
+    # the scene updates the failing block passed are written before the failure, as the master writes them
+    _assert_same(runs)
+    assert sum(m[0] == "/scene" for m in runs[1][1][0]) > 2
+
+
+def test_a_plant_failure_after_scene_updates_in_the_same_block(tmp_path, monkeypatch):
+    """No obstacles and no contact distance: no safety test ends a block, so the failing block has
+    passed several scene updates, which must be written before the failure as the master writes them."""
+    overrides = [
+        "duration=1",
+        "disturbance.torque_amplitude=[190, 190, 190]",
+        "obstacles=[]",
+        "safety.vehicle_radius=0",
+    ]
+    runs = _both(tmp_path, monkeypatch, overrides, "paper-sim1-ccfc", progress=False)
+    _assert_same(runs)
+    assert runs[1][0].status == "diverged" and runs[1][0].steps > 400
+    assert sum(m[0] == "/scene" for m in runs[1][1][0]) > 8
 
 
 def test_a_forced_compiled_loop_on_an_uncovered_run_writes_nothing(tmp_path, monkeypatch):
