@@ -70,8 +70,10 @@ def settling(
     delta: float,
     window: float | None = None,
     interpolate: bool = True,
+    hold: float = 0.0,
 ) -> Settling:
-    """ "Enters and stays" time T(δ) = inf{t ∈ [t0, T_w] : E(τ) ≤ δ for all τ ∈ [t, T_w]} (spec §6.1).
+    """ "Enters and stays" time T(δ) = inf{t ∈ [t0, T_w] : E(τ) ≤ δ for all τ ∈ [t, T_w]} (spec §6.1),
+    counted only if E stays within δ for at least ``hold`` seconds before the window ends.
 
     ``err`` is E(t) (T,) or the per-follower errors (T, N) (then E = max over followers). The window
     ``[t0, t0 + window]`` starts at the first sample (``None``: the whole series); a log that ends
@@ -80,7 +82,9 @@ def settling(
     final downward crossing of δ is located linearly between those two samples (at 1 kHz a sub-ms
     refinement; it makes T_c independent of the logging rate). A crossing that comes back above δ
     before the window ends does not count. Returns ``time=None`` if E is above δ (or NaN) at the end of
-    the window, or if there are no samples.
+    the window, if there are no samples, or if T_w - T < ``hold``: an error that oscillates across δ
+    (a periodic disturbance's forced response) dips below it for part of each period, and a window that
+    happens to end in a dip would otherwise report that phase as convergence (docs/deviations.md).
     """
     t = np.asarray(t, dtype=float)
     e = global_error(err)
@@ -106,20 +110,34 @@ def settling(
         )
     hits = np.flatnonzero(above)
     if len(hits) == 0:
-        return Settling(float(tw[0]), None, w_end, complete)
-    k = int(hits[-1])
-    t_c = float(tw[k + 1])
-    if interpolate and np.isfinite(ew[k]):
-        frac = (ew[k] - delta) / (ew[k] - ew[k + 1])  # e[k] > δ ≥ e[k+1], so 0 < frac ≤ 1
-        t_c = float(tw[k] + frac * (tw[k + 1] - tw[k]))
+        t_c = float(tw[0])
+    else:
+        k = int(hits[-1])
+        t_c = float(tw[k + 1])
+        if interpolate and np.isfinite(ew[k]):
+            frac = (ew[k] - delta) / (ew[k] - ew[k + 1])  # e[k] > δ ≥ e[k+1], so 0 < frac ≤ 1
+            t_c = float(tw[k] + frac * (tw[k + 1] - tw[k]))
+    if w_end - t_c < hold - TIME_EPS:
+        return Settling(
+            None,
+            f"within the threshold only for the last {w_end - t_c:.3f} s of the window (from t = {t_c:.3f} s), "
+            f"less than the hold time {hold:.3g} s: a dip, not convergence",
+            w_end,
+            complete,
+        )
     return Settling(t_c, None, w_end, complete)
 
 
 def convergence_time(
-    t: np.ndarray, err: np.ndarray, delta: float, window: float | None = None, interpolate: bool = True
+    t: np.ndarray,
+    err: np.ndarray,
+    delta: float,
+    window: float | None = None,
+    interpolate: bool = True,
+    hold: float = 0.0,
 ) -> float | None:
     """T_c(δ) of :func:`settling` (``None`` if the error never stays below δ within the window)."""
-    return settling(t, err, delta, window, interpolate).time
+    return settling(t, err, delta, window, interpolate, hold).time
 
 
 def residual(t: np.ndarray, err: np.ndarray, start: float, end: float) -> float | None:

@@ -58,6 +58,7 @@ from quadfleet.analysis.report import (
     DEFAULT_THRESHOLD,
     DEFAULT_WINDOW,
     analyze_run,
+    disturbance_hold,
     jsonable,
 )
 from quadfleet.analysis.runseries import load_run
@@ -129,6 +130,9 @@ class StudySettings:
     attitude_threshold: float = DEFAULT_ATTITUDE_THRESHOLD
     extra_thresholds: tuple[float, ...] = DEFAULT_EXTRA_THRESHOLDS
     keep_logs: bool = True
+    #: seconds the errors must stay within their thresholds before the window ends (``None``: one period
+    #: of the slowest disturbance sine of each method's scenario, ``report.disturbance_hold``)
+    hold: float | None = None
 
 
 @dataclass(frozen=True)
@@ -149,6 +153,7 @@ class RunTask:
     window: float
     attitude_threshold: float
     thresholds: tuple[float, ...]
+    hold: float = 0.0
 
 
 @dataclass
@@ -194,6 +199,8 @@ def _check_settings(s: StudySettings) -> None:
     for v in s.extra_thresholds:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ScenarioError("--extra-thresholds", v, "every threshold must be a finite number > 0")
+    if s.hold is not None and not (isinstance(s.hold, (int, float)) and math.isfinite(s.hold) and s.hold >= 0):
+        raise ScenarioError("--hold", s.hold, "must be a finite number >= 0")
     if s.duration is not None and not (math.isfinite(s.duration) and s.duration > 0):
         raise ScenarioError("--duration", s.duration, "must be a finite number > 0")
     for o in s.overrides:
@@ -242,6 +249,7 @@ def prepare_study(settings: StudySettings, outdir: str | Path) -> Study:
             raise ScenarioError("fleet.initial_position", m, "the methods' scenarios start from different positions")
     seed = int(first.get("seed", 0)) if settings.seed is None else int(settings.seed)
     draws = draw_initial_states(nominal, settings.runs, seed)
+    holds = {m: disturbance_hold(sc) if settings.hold is None else float(settings.hold) for m, sc in bases.items()}
     tasks = []
     for k, m in enumerate(settings.methods):
         for r in range(settings.runs):
@@ -260,6 +268,7 @@ def prepare_study(settings: StudySettings, outdir: str | Path) -> Study:
                     window=float(settings.window),
                     attitude_threshold=float(settings.attitude_threshold),
                     thresholds=tuple(sorted({float(settings.threshold), *map(float, settings.extra_thresholds)})),
+                    hold=holds[m],
                 )
             )
     run_duration = float(first["duration"])
@@ -278,9 +287,11 @@ def prepare_study(settings: StudySettings, outdir: str | Path) -> Study:
 def _measure(path: Path, task: RunTask) -> dict[str, Any]:
     """The run's metrics from its log through the analysis library (never from the simulation)."""
     run = load_run(path, threads=0)  # the workers keep the cores busy: a decompression thread only competes
-    rep = analyze_run(run, task.threshold, task.window, task.attitude_threshold)
+    rep = analyze_run(run, task.threshold, task.window, task.attitude_threshold, hold=task.hold)
     err = metrics.global_error(run.formation_error_norm)
-    by_threshold = {f"{d:g}": metrics.settling(run.t, err, d, task.window).time for d in task.thresholds}
+    by_threshold = {
+        f"{d:g}": metrics.settling(run.t, err, d, task.window, hold=task.hold).time for d in task.thresholds
+    }
     sep, obs = rep["min_separation"], rep["min_obstacle_distance"]
     keep_sep = ("value_m", "pair", "time_s", "below_repulsion_inner_radius")
     keep_obs = ("value_m", "follower", "obstacle", "time_s", "inside_inner_radius")
@@ -667,6 +678,7 @@ def summarize(study: Study, records: list[dict[str, Any]], execution: Execution 
             "threshold_m": s.threshold,
             "window_s": s.window,
             "attitude_threshold": s.attitude_threshold,
+            "hold_s": {t.method: t.hold for t in study.tasks},
             "thresholds_m": list(thresholds),
             "overrides": list(s.overrides),
             "logs": "runs/" if s.keep_logs else None,
@@ -688,6 +700,22 @@ def _f(x: Any, fmt: str = ".3f") -> str:
     return "—" if x is None else f"{x:{fmt}}"
 
 
+def _hold_text(study: dict[str, Any]) -> str:
+    """The hold-time clause of the T_c definition (the errors within their thresholds for >= H s)."""
+    holds = study.get("hold_s") or {}
+    values = sorted(set(holds.values()))
+    if not values or values == [0.0]:
+        return ""
+    if len(values) == 1:
+        which = f"{values[0]:.3g} s"
+    else:
+        which = ", ".join(f"{m} {h:.3g} s" for m, h in holds.items())
+    return (
+        f", for at least the hold time ({which}: one period of the slowest disturbance sine, unless --hold; "
+        "T_q likewise)"
+    )
+
+
 def table_markdown(summary: dict[str, Any]) -> str:
     """Table 1 and the secondary tables as Markdown (no execution details: identical across executors)."""
     st = summary["study"]
@@ -696,9 +724,9 @@ def table_markdown(summary: dict[str, Any]) -> str:
         "",
         f"Seed {st['seed']} ({st['generator']}), the same initial states for every method; runs of "
         f"{st['duration_s']:g} s. T_c(δ = {st['threshold_m']:g} m): the time after which "
-        f"max_j |p_j - p0 - D_j| stays <= δ until the end of the {st['window_s']:g} s window. Variance: "
-        "population variance (divide by n). n: runs that settled; failures = not settled + failed runs "
-        "(not in the mean).",
+        f"max_j |p_j - p0 - D_j| stays <= δ until the end of the {st['window_s']:g} s window{_hold_text(st)}. "
+        "Variance: population variance (divide by n). n: runs that settled; failures = not settled + failed "
+        "runs (not in the mean).",
         "",
         "## Table 1: formation convergence time",
         "",

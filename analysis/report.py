@@ -10,6 +10,11 @@ and torque; how the run ended.
 Steady residual: the largest E(t) over the last ``residual_span`` seconds of the window, or from T_c
 if that is later (by definition E ≤ δ from T_c on, so the maximum over [T_c, T_w] alone would just
 be ≈ δ and say nothing about the steady state).
+
+Hold time: T_c and T_q count only if the error stays within its threshold for at least ``hold``
+seconds before the window ends; by default one period 2π/ω of the run's slowest disturbance sine
+(:func:`disturbance_hold`, 2π s in paper-sim1), since under a periodic disturbance an error that
+oscillates across the threshold dips below it for part of every period (docs/deviations.md).
 """
 
 from __future__ import annotations
@@ -28,6 +33,24 @@ DEFAULT_THRESHOLD = 0.1  # m, spec §6.1
 DEFAULT_WINDOW = 15.0  # s, before the first avoidance activation at 16.8 s
 DEFAULT_ATTITUDE_THRESHOLD = 0.01  # ‖q̃‖, about 1.15°
 DEFAULT_RESIDUAL_SPAN = 5.0  # s
+
+
+def disturbance_hold(scenario: dict[str, Any] | None) -> float:
+    """One period 2π/ω of the scenario's slowest active disturbance sine (0 without a disturbance).
+
+    The default hold time of the convergence times: only an error that stays within its threshold
+    for a whole period of the slowest excitation has shown that it converged rather than dipped.
+    """
+    dist = (scenario or {}).get("disturbance") or {}
+    if not dist.get("enabled", False):
+        return 0.0
+    periods = []
+    for part in ("force", "torque"):
+        amplitude = np.asarray(dist.get(f"{part}_amplitude", 0.0), dtype=float)
+        omega = float(dist.get(f"{part}_frequency", 0.0))
+        if np.any(amplitude != 0.0) and omega > 0.0 and math.isfinite(omega):
+            periods.append(2.0 * math.pi / omega)
+    return max(periods, default=0.0)
 
 
 def _num(x: float | None) -> float | None:
@@ -175,8 +198,14 @@ def analyze_run(
     window: float = DEFAULT_WINDOW,
     attitude_threshold: float = DEFAULT_ATTITUDE_THRESHOLD,
     residual_span: float = DEFAULT_RESIDUAL_SPAN,
+    hold: float | None = None,
 ) -> dict[str, Any]:
-    """Every metric of one run as a JSON-ready dict (followers, pairs and obstacles 1-based)."""
+    """Every metric of one run as a JSON-ready dict (followers, pairs and obstacles 1-based).
+
+    ``hold`` (s): how long the errors must stay within their thresholds before the window ends for
+    T_c and T_q to count; ``None``: :func:`disturbance_hold` of the run's scenario.
+    """
+    hold = disturbance_hold(run.scenario) if hold is None else float(hold)
     status = run_status(run)
     sampling, notes = _sampling(run)
     warnings = list(run.log.warnings)
@@ -191,11 +220,12 @@ def analyze_run(
         "threshold_m": threshold,
         "window_s": window,
         "attitude_threshold": attitude_threshold,
+        "hold_s": hold,
     }
 
     # --- convergence (§6.1) ---------------------------------------------------------------------
     err = metrics.global_error(run.formation_error_norm)
-    pos = metrics.settling(run.t, err, threshold, window)
+    pos = metrics.settling(run.t, err, threshold, window, hold=hold)
     out["initial_error_m"] = _num(err[0]) if len(err) else None
     out["window_end_s"] = _num(pos.window_end)
     out["window_complete"] = pos.window_complete
@@ -215,7 +245,7 @@ def analyze_run(
     else:
         t_q, q = att
         att_err = metrics.global_error(metrics.row_norm(q[..., :3]))
-        s_q = metrics.settling(t_q, att_err, attitude_threshold, window)
+        s_q = metrics.settling(t_q, att_err, attitude_threshold, window, hold=hold)
         out["attitude_convergence_time_s"] = _num(s_q.time)
         out["attitude_convergence_reason"] = s_q.reason
     out["combined_convergence_time_s"] = _max_or_none(out["convergence_time_s"], out["attitude_convergence_time_s"])
@@ -279,9 +309,10 @@ def analyze_log(
     window: float = DEFAULT_WINDOW,
     attitude_threshold: float = DEFAULT_ATTITUDE_THRESHOLD,
     residual_span: float = DEFAULT_RESIDUAL_SPAN,
+    hold: float | None = None,
 ) -> dict[str, Any]:
     """Read a log (only the topics the report needs) and analyse it; see :func:`analyze_run`."""
-    return analyze_run(load_run(path), threshold, window, attitude_threshold, residual_span)
+    return analyze_run(load_run(path), threshold, window, attitude_threshold, residual_span, hold)
 
 
 # --- the human-readable table -------------------------------------------------------------------------
@@ -307,7 +338,7 @@ def format_table(r: dict[str, Any]) -> str:
     rate = f" ({smp['plant_rate_hz']:.0f} Hz)" if smp.get("plant_rate_hz") else ""
     add("samples", f"plant {smp['plant_samples']}{rate}, outer {smp['outer_samples']}, inner {smp['inner_samples']}")
     rows.append(("", ""))
-    win = f"window {r['window_s']:g} s"
+    win = f"window {r['window_s']:g} s" + (f", held >= {r['hold_s']:.3g} s" if r.get("hold_s") else "")
     add(
         f"formation convergence T_c({r['threshold_m']:g} m)",
         _s(r["convergence_time_s"]) + (f"  ({r['convergence_reason']})" if r["convergence_reason"] else f"  ({win})"),

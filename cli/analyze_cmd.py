@@ -44,8 +44,21 @@ _POSITIVE = click.FloatRange(min=0.0, min_open=True)
     show_default=True,
     help="The steady residual is the max error over the last SPAN seconds of the window.",
 )
+@click.option(
+    "--hold",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="T_c and T_q count only if the error stays within its threshold for HOLD s before the window "
+    "ends  [default: one period of the run's slowest disturbance sine, 2π s in paper-sim1; 0 without one]",
+)
 def analyze(
-    log: str, as_json: bool, threshold: float, window: float, attitude_threshold: float, residual_span: float
+    log: str,
+    as_json: bool,
+    threshold: float,
+    window: float,
+    attitude_threshold: float,
+    residual_span: float,
+    hold: float | None,
 ) -> None:
     """The paper's metrics of a run log: convergence times, separations, residual, peaks.
 
@@ -62,7 +75,12 @@ def analyze(
 
     try:
         result = analyze_log(
-            log, threshold=threshold, window=window, attitude_threshold=attitude_threshold, residual_span=residual_span
+            log,
+            threshold=threshold,
+            window=window,
+            attitude_threshold=attitude_threshold,
+            residual_span=residual_span,
+            hold=hold,
         )
     except LogFormatError as exc:
         click.echo(f"error: {exc}", err=True)

@@ -86,6 +86,13 @@ def _floats(text: str) -> tuple[float, ...]:
     help="Attitude convergence threshold on max_j |q~_j|.",
 )
 @click.option(
+    "--hold",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="T_c and T_q count only if the error stays within its threshold for HOLD s before the window "
+    "ends  [default: one period of the slowest disturbance sine, 2π s in paper-sim1; 0 without one]",
+)
+@click.option(
     "--extra-thresholds",
     default="0.05,0.2",
     show_default=True,
@@ -113,6 +120,7 @@ def montecarlo(
     threshold: float,
     window: float,
     attitude_threshold: float,
+    hold: float | None,
     extra_thresholds: str,
     sweep: str | None,
     quiet: bool,
@@ -160,6 +168,7 @@ def montecarlo(
         attitude_threshold=attitude_threshold,
         extra_thresholds=extra,
         keep_logs=not no_logs,
+        hold=hold,
     )
     if sweep is not None:
         _run_sweep_command(settings, sweep, executor, workers, outdir, as_json, quiet)

@@ -239,3 +239,36 @@ def test_real_short_run(tmp_path):
     assert r["sampling"]["plant_rate_hz"] == 1000.0  # not 999.9999999999991 (1 / median of the 1 ms steps)
     assert r["failed_at_s"] is None
     assert not r["window_complete"]
+
+
+def test_the_default_hold_is_one_period_of_the_slowest_disturbance():
+    from quadfleet.analysis.report import disturbance_hold
+    from quadfleet.scenarios.loader import load_scenario
+
+    sc = load_scenario("paper-sim1")
+    assert disturbance_hold(sc) == pytest.approx(2.0 * math.pi)  # d_F = sin t; d_Gamma = sin(pi t) has 2 s
+    sc["disturbance"]["force_amplitude"] = [0.0, 0.0, 0.0]
+    assert disturbance_hold(sc) == pytest.approx(2.0)
+    sc["disturbance"]["enabled"] = False
+    assert disturbance_hold(sc) == 0.0 and disturbance_hold(None) == 0.0
+
+
+def test_ftc_attitude_dips_below_the_threshold_but_does_not_converge(tmp_path):
+    """FTC's attitude error oscillates with d_Gamma = sin(pi t) across 0.01 (peak ~0.029 every second);
+    the 15 s window ends in one of its dips. Only a hold time tells that dip from convergence."""
+    from quadfleet.cosim.runner import run_scenario
+    from quadfleet.scenarios.loader import load_scenario
+
+    path = tmp_path / "ftc.mcap"
+    run_scenario(load_scenario("paper-sim1-ftc", ["duration=15"]), path, handle_signals=False)
+    held = json.loads(_run("analyze", "--json", path).stdout)
+    bare = json.loads(_run("analyze", "--json", "--hold", "0", path).stdout)
+    assert held["hold_s"] == pytest.approx(2.0 * math.pi) and bare["hold_s"] == 0.0
+    assert 14.0 < bare["attitude_convergence_time_s"] < 15.0  # the last crossing of 0.01, inside the last second
+    assert (
+        held["attitude_convergence_time_s"] is None and "a dip, not convergence" in held["attitude_convergence_reason"]
+    )
+    assert held["steady_attitude_residual"] > 0.02  # the oscillation's peak over the last 5 s
+    # the formation error converges for good: the same T_c either way
+    assert 5.0 < held["convergence_time_s"] == bare["convergence_time_s"] < 8.0
+    assert _run("analyze", "--hold", "-1", path).exit_code == 2

@@ -95,6 +95,24 @@ def test_never_settles_short_window_nan_and_already_settled():
     assert settling(np.array([]), np.array([]), 0.1).time is None
 
 
+def test_hold_time_tells_a_dip_at_the_end_of_the_window_from_convergence():
+    """E = (1 - cos t) / 2 oscillates across δ = 0.1 (within it while |t - 2πk| < acos 0.8); a 13 s
+    window ends inside the dip around 4π, which without a hold would be "convergence" at 4π - acos 0.8."""
+    t = np.arange(0.0, 20.0001, 0.001)
+    e = 0.5 * (1.0 - np.cos(t))
+    dip = 4.0 * math.pi - math.acos(0.8)
+    assert settling(t, e, 0.1, window=13.0).time == pytest.approx(dip, abs=1e-6)
+    assert settling(t, e, 0.1, window=13.0, hold=1.0).time == pytest.approx(dip, abs=1e-6)  # held 1.077 s
+    s = settling(t, e, 0.1, window=13.0, hold=2.0 * math.pi)
+    assert s.time is None and "a dip, not convergence" in s.reason and "last 1.077 s" in s.reason
+    # an error that converged long before the window ends is not affected
+    t2 = np.arange(0.0, 15.0001, 0.01)
+    c = np.exp(-t2)
+    assert settling(t2, c, 0.1, window=15.0, hold=2.0 * math.pi).time == settling(t2, c, 0.1, window=15.0).time
+    # within δ throughout a window shorter than the hold: not shown to have converged
+    assert settling(t2, np.full_like(t2, 0.01), 0.1, window=5.0, hold=6.0).time is None
+
+
 def test_residual_is_the_max_over_the_interval():
     t = np.arange(0.0, 15.0001, 0.5)
     e = np.where(t >= 10.0, 1e-4 * (1 + np.cos(t)), 1.0)

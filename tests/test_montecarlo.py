@@ -21,7 +21,9 @@ from quadfleet.analysis.report import analyze_log
 from quadfleet.analysis.runseries import load_run
 from quadfleet.cli.main import main
 
-SHORT = ("--runs", "3", "--methods", "aftntsc,ccfc", "--set", "duration=1", "--window", "1", "--threshold", "10")
+#: 1 s studies: no hold time (the default, one 2π s period of the disturbance, is longer than the window)
+SHORT = ("--runs", "3", "--methods", "aftntsc,ccfc", "--set", "duration=1", "--window", "1", "--threshold", "10",
+         "--hold", "0")  # fmt: skip
 TABLE_FILES = ("table1.md", "table1.csv", "runs.csv", "samples.json")
 
 
@@ -152,7 +154,7 @@ def test_local_study_outputs(local_study):
     # Table 1 is the population statistics of the per-run T_c, and those are what `analyze` reports
     for m, row in zip(("aftntsc", "ccfc"), summary["table"]):
         recs = [r for r in summary["runs"] if r["method"] == m]
-        tc = [analyze_log(out / r["log"], threshold=10, window=1)["convergence_time_s"] for r in recs]
+        tc = [analyze_log(out / r["log"], threshold=10, window=1, hold=0)["convergence_time_s"] for r in recs]
         assert [r["convergence_time_s"] for r in recs] == tc
         st = population_statistics(tc)
         assert (row["mean_s"], row["variance_s2"], row["min_s"], row["max_s"]) == (st.mean, st.variance, st.min, st.max)
@@ -224,7 +226,8 @@ def test_diverging_runs_are_counted_with_their_reason(tmp_path):
 
 
 def test_runs_that_never_settle_are_reported_separately(tmp_path):
-    args = ("--runs", "2", "--methods", "ccfc", "--set", "duration=0.2", "--window", "0.2", "--no-logs", "-q")
+    args = ("--runs", "2", "--methods", "ccfc", "--set", "duration=0.2", "--window", "0.2", "--hold", "0", "--no-logs",
+            "-q")  # fmt: skip
     res = cli(*args, "--threshold", "0.001", "--extra-thresholds", "50", "-o", tmp_path / "u")
     assert res.exit_code == 0, res.output
     s = json.loads((tmp_path / "u" / "summary.json").read_text())
@@ -359,7 +362,8 @@ def test_tiny_sweep(tmp_path):
     """2 levels x 2 runs x 1 method, 1 s: level files as a plain study's, the sweep table from them."""
     out = tmp_path / "sweep"
     key = "faults.links.failure_rate"
-    args = ("--runs", "2", "--methods", "ccfc", "--set", "duration=1", "--window", "1", "--threshold", "10")
+    args = ("--runs", "2", "--methods", "ccfc", "--set", "duration=1", "--window", "1", "--threshold", "10",
+            "--hold", "0")  # fmt: skip
     res = cli(*args, "--sweep", f"{key}=0,4", "--workers", "2", "-q", "--json", "-o", out)
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
