@@ -721,27 +721,36 @@ PLANT_FAILED = 4  # the plant's health check failed in this step (its outputs ar
 
 
 @_inline
-def _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+def _stage_rows(t, h, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every, end_label, blocks):
     """The run log's rows of the step ``[t, t + h]``: :data:`FULL` when a staging table filled up, else 0.
 
     ``stages`` holds every topic's staging table, (rows, width) row-major from ``table_off[i]`` (one
     flat buffer, so the kernels' signature, and their compiled code, do not depend on the number of
     topics). Each staged topic ``i`` whose label time (``t``, or ``t + h`` where ``end_label``) is a
-    multiple of ``every[i]`` steps takes row ``counts[i]`` of its table: column ``c`` of it is the label time
-    (``g_block < 0``) or ``blocks[g_block][g_word]`` over ``g_ptr[i] : g_ptr[i + 1]`` (every output as
-    8-byte words): what the runner's Python staging (``mcap_log._StagedTopic``) writes, one value
-    copied once. Inlined into the block loops (a call would copy the tuple of arrays every step);
-    :func:`stage_step` is the master path's entry point.
+    multiple of ``every[i]`` steps takes row ``counts[i]`` of its table, ``g_ptr[i + 1] - g_ptr[i]``
+    words wide: the runs ``r_ptr[i] : r_ptr[i + 1]`` one after the other, run ``r`` the label time
+    (``r_block[r] < 0``, one word) or the ``r_len[r]`` consecutive words of ``blocks[r_block[r]]`` from
+    ``r_word[r]`` (every output as 8-byte words): what the runner's Python staging
+    (``mcap_log._StagedTopic``) writes, one value copied once. Inlined into the block loops (a call
+    would copy the tuple of arrays every step); :func:`stage_step` is the master path's entry point.
     """
     flags = 0
     for i in range(len(counts)):
         label = t + h if end_label[i] else t
         if int(np.rint(label / h)) % every[i] != 0:
             continue
-        base = table_off[i] + counts[i] * (g_ptr[i + 1] - g_ptr[i]) - g_ptr[i]
-        for c in range(g_ptr[i], g_ptr[i + 1]):
-            b = g_block[c]
-            stages[base + c] = label if b < 0 else blocks[b][g_word[c]]
+        col = table_off[i] + counts[i] * (g_ptr[i + 1] - g_ptr[i])
+        for r in range(r_ptr[i], r_ptr[i + 1]):
+            n = r_len[r]
+            b = r_block[r]
+            if b < 0:
+                stages[col] = label
+            else:
+                src = blocks[b]
+                w0 = r_word[r]
+                for w in range(n):
+                    stages[col + w] = src[w0 + w]
+            col += n
         counts[i] += 1
         if counts[i] == rows:
             flags |= FULL
@@ -749,9 +758,10 @@ def _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, e
 
 
 @_jit
-def stage_step(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks):
+def stage_step(t, h, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every, end_label, blocks):
     """:func:`_stage_rows` for the master path (``cosim.staging``): one call per communication step."""
-    return _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+    return _stage_rows(t, h, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every, end_label,
+                       blocks)  # fmt: skip
 
 
 @_inline
@@ -807,8 +817,8 @@ def _scene_state(k, scene_every, scene_rows, n_scene, p, q, leader):
 @_jit
 def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args, inner_branch,
               plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_slack, mon_tiny, scene_every, scene_rows,
-              scene_q, scene_leader, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label,
-              blocks):  # fmt: skip
+              scene_q, scene_leader, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every,
+              end_label, blocks):  # fmt: skip
     """Steps ``k0, k0 + 1, ...`` (times ``t0 + k h``) of the AFTNTSC system until ``k_stop`` or a step
     that raises a flag.
 
@@ -839,7 +849,8 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
                     return k, PLANT_FAILED, failed, n_scene
             else:
                 leader_outputs(t + h, *leader_args)
-        flags = _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags = _stage_rows(t, h, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every,
+                            end_label, blocks)  # fmt: skip
         flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_slack, mon_tiny)
         n_scene = _scene_state(k, scene_every, scene_rows, n_scene, mon_p, scene_q, scene_leader)
         if flags:
@@ -851,7 +862,8 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
 def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args,
                         inner_branch, plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_slack,
                         mon_tiny, scene_every, scene_rows, scene_q, scene_leader, stages, table_off,
-                        rows, counts, g_block, g_word, g_ptr, every, end_label, blocks):  # fmt: skip
+                        rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every, end_label,
+                        blocks):  # fmt: skip
     """:func:`run_block` for the CCFC and FTC baselines: ``consensus_outer_step`` and
     ``tracking_inner_step`` (whose ``branch`` output stays 0) in place of the AFTNTSC kernels."""
     n_scene = 0
@@ -869,7 +881,8 @@ def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, 
                     return k, PLANT_FAILED, failed, n_scene
             else:
                 leader_outputs(t + h, *leader_args)
-        flags = _stage_rows(t, h, stages, table_off, rows, counts, g_block, g_word, g_ptr, every, end_label, blocks)
+        flags = _stage_rows(t, h, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every,
+                            end_label, blocks)  # fmt: skip
         flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_slack, mon_tiny)
         n_scene = _scene_state(k, scene_every, scene_rows, n_scene, mon_p, scene_q, scene_leader)
         if flags:

@@ -47,21 +47,28 @@ class CompiledStaging:
         for a in blocks:
             if a.dtype.itemsize != 8 or not a.flags.c_contiguous:
                 raise ValueError("an output that is not a contiguous 8-byte array")
-        g_block, g_word, g_ptr, every, end = [], [], [0], [], []
+        # per topic: its runs of words (the label time, or consecutive words of one output block)
+        r_block, r_word, r_len, r_ptr, g_ptr, every, end = [], [], [], [0], [0], [], []
         for kind, name, topic in log.staged_topics():
+            width = 0
             for _is_int, _a, _b, srcs in topic.spans:
                 for s in srcs:
                     if s is topic.time:
-                        g_block.append(-1)
-                        g_word.append(0)
-                        continue
-                    bi = next((i for i, a in enumerate(blocks) if np.shares_memory(a, s)), None)
-                    if bi is None or not s.flags.c_contiguous:
-                        raise ValueError(f"a source of '{name}' outside its outputs")
-                    offset = (_address(s) - _address(blocks[bi])) // 8
-                    g_block.extend([bi] * s.size)
-                    g_word.extend(range(offset, offset + s.size))
-            g_ptr.append(len(g_block))
+                        bi, offset, size = -1, 0, 1
+                    else:
+                        bi = next((i for i, a in enumerate(blocks) if np.shares_memory(a, s)), None)
+                        if bi is None or not s.flags.c_contiguous:
+                            raise ValueError(f"a source of '{name}' outside its outputs")
+                        offset, size = (_address(s) - _address(blocks[bi])) // 8, s.size
+                    width += size
+                    if bi >= 0 and len(r_block) > r_ptr[-1] and r_block[-1] == bi and r_word[-1] + r_len[-1] == offset:
+                        r_len[-1] += size  # continues the previous run
+                    else:
+                        r_block.append(bi)
+                        r_word.append(offset)
+                        r_len.append(size)
+            r_ptr.append(len(r_block))
+            g_ptr.append(g_ptr[-1] + width)
             if g_ptr[-1] - g_ptr[-2] != topic.stage.shape[1]:
                 raise ValueError(
                     f"staged topic of '{name}': {topic.stage.shape[1]} words, mapped {g_ptr[-1] - g_ptr[-2]}"
@@ -82,7 +89,7 @@ class CompiledStaging:
             views[0][...] = topic.stage
             topic.use_tables(views)
         self.log = log
-        ints = (np.array(a, dtype=np.int64) for a in (g_block, g_word, g_ptr, every))
+        ints = (np.array(a, dtype=np.int64) for a in (r_block, r_word, r_len, r_ptr, g_ptr, every))
         #: the kernel's arguments after (t, h)
         self.args = (self.flat[0], offsets, rows, self.counts, *ints, np.array(end, dtype=bool),
                      tuple(_words(a) for a in blocks))  # fmt: skip
