@@ -279,7 +279,7 @@ class _InlineExecutor:
         fut: Future = Future()
         try:
             fut.set_result(fn(*args))
-        except BaseException as exc:  # handed to the consumer, like a pool's future
+        except Exception as exc:  # handed to the consumer, like a pool's future (Ctrl-C propagates at once)
             fut.set_exception(exc)
         return fut
 

@@ -121,7 +121,7 @@ def settling(
         return Settling(
             None,
             f"within the threshold only for the last {w_end - t_c:.3f} s of the window (from t = {t_c:.3f} s), "
-            f"less than the hold time {hold:.3g} s: a dip, not convergence",
+            f"less than the hold time {hold:.3g} s: not shown to converge (a dip, or a window too short to tell)",
             w_end,
             complete,
         )

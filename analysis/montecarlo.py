@@ -679,6 +679,7 @@ def summarize(study: Study, records: list[dict[str, Any]], execution: Execution 
             "window_s": s.window,
             "attitude_threshold": s.attitude_threshold,
             "hold_s": {t.method: t.hold for t in study.tasks},
+            "hold_source": "--hold" if s.hold is not None else "one period of the slowest disturbance sine",
             "thresholds_m": list(thresholds),
             "overrides": list(s.overrides),
             "logs": "runs/" if s.keep_logs else None,
@@ -710,10 +711,8 @@ def _hold_text(study: dict[str, Any]) -> str:
         which = f"{values[0]:.3g} s"
     else:
         which = ", ".join(f"{m} {h:.3g} s" for m, h in holds.items())
-    return (
-        f", for at least the hold time ({which}: one period of the slowest disturbance sine, unless --hold; "
-        "T_q likewise)"
-    )
+    source = study.get("hold_source") or "one period of the slowest disturbance sine"
+    return f", for at least the hold time ({which}: {source}; T_q likewise)"
 
 
 def table_markdown(summary: dict[str, Any]) -> str:
@@ -757,6 +756,13 @@ def table_markdown(summary: dict[str, Any]) -> str:
             f"| {m} | {q['n']} | {_f(q['mean'])} | {_f(q['variance'], '.4g')} | {_f(q['max'])} | {c['n']} | "
             f"{_f(c['mean'])} | {_f(c['variance'], '.4g')} |"
         )
+    for m in summary["methods"]:
+        ran = [r for r in summary["runs"] if r["method"] == m and r.get("outcome") in (SETTLED, NOT_SETTLED)]
+        missing = [r for r in ran if r.get("attitude_convergence_time_s") is None]
+        if missing:
+            first = missing[0]
+            reason = str(first.get("attitude_convergence_reason") or "no value").replace("|", "\\|")
+            lines += ["", f"{m}: no T_q in {len(missing)} of {len(ran)} completed runs (run {first['run']}: {reason})."]
     thr = st["thresholds_m"]
     lines += [
         "",
@@ -1004,6 +1010,8 @@ def sweep_summary(sweep: Sweep, summaries: Sequence[dict[str, Any]], execution: 
             "duration_s": st.get("duration_s"),
             "threshold_m": st.get("threshold_m"),
             "window_s": st.get("window_s"),
+            "hold_s": [lv["study"].get("hold_s") for lv in summaries],  # per level, per method
+            "hold_source": st.get("hold_source"),
             "overrides": st.get("overrides", [])[:-1] if st else [],
             "minima": "min separation / obstacle distance over every run of the level, failed runs included",
         },
@@ -1014,6 +1022,16 @@ def sweep_summary(sweep: Sweep, summaries: Sequence[dict[str, Any]], execution: 
     return jsonable(out)
 
 
+def _sweep_hold_text(sw: dict[str, Any]) -> str:
+    """The hold-time clause of the sweep's T_c definition (one clause if every level has the same holds)."""
+    levels = sw.get("hold_s") or []
+    if not levels:
+        return ""
+    if all(h == levels[0] for h in levels):
+        return _hold_text({"hold_s": levels[0], "hold_source": sw.get("hold_source")})
+    return "; the hold time per level in its summary.json"
+
+
 def sweep_markdown(summary: dict[str, Any]) -> str:
     """The sweep table as Markdown: one line per level and method."""
     sw = summary["sweep"]
@@ -1021,8 +1039,8 @@ def sweep_markdown(summary: dict[str, Any]) -> str:
         f"# Robustness sweep of {sw['key']}: {sw['scenario']}, {sw['runs_per_method']} runs per method and level",
         "",
         f"Seed {sw['seed']}, the same initial states at every level; runs of {sw['duration_s']:g} s; "
-        f"T_c(δ = {sw['threshold_m']:g} m, window {sw['window_s']:g} s). n: runs that settled; failures = "
-        "not settled + failed runs. Minima over every run of the level (failed runs included).",
+        f"T_c(δ = {sw['threshold_m']:g} m, window {sw['window_s']:g} s{_sweep_hold_text(sw)}). n: runs that "
+        "settled; failures = not settled + failed runs. Minima over every run of the level (failed runs included).",
         "",
         f"| {sw['key']} | method | runs | n | mean T_c (s) | variance (s²) | min (s) | max (s) | failures | "
         "not settled | failed runs | min separation (m) | min obstacle distance (m) |",

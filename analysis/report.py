@@ -236,6 +236,11 @@ def analyze_run(
         )
     out["convergence_time_s"] = _num(pos.time)
     out["convergence_reason"] = pos.reason
+    if hold > 0 and pos.window_end - float(run.t[0] if len(run.t) else 0.0) <= hold:
+        notes.append(
+            f"the window ({pos.window_end:.3f} s of log) is not longer than the hold time {hold:.3g} s: no "
+            "convergence time can be reported; use a longer window or --hold"
+        )
 
     att = run.attitude_error()
     if att is None:
@@ -346,7 +351,7 @@ def format_table(r: dict[str, Any]) -> str:
     add(
         f"attitude convergence T_q({r['attitude_threshold']:g})",
         _s(r["attitude_convergence_time_s"])
-        + (f"  ({r['attitude_convergence_reason']})" if r["attitude_convergence_reason"] else ""),
+        + (f"  ({r['attitude_convergence_reason']})" if r["attitude_convergence_reason"] else f"  ({win})"),
     )
     add("combined max(T_c, T_q)", _s(r["combined_convergence_time_s"]))
     if r.get("initial_error_m") is not None:

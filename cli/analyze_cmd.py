@@ -6,11 +6,19 @@ analysis modules are imported when the command runs.
 
 from __future__ import annotations
 
+import math
 import sys
 
 import click
 
 _POSITIVE = click.FloatRange(min=0.0, min_open=True)
+
+
+def _finite(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """Reject NaN and infinities, which click's FloatRange lets through (they compare false)."""
+    if value is not None and not math.isfinite(value):
+        raise click.BadParameter(f"{value!r} is not a finite number", ctx=ctx, param=param)
+    return value
 
 
 @click.command()
@@ -21,6 +29,7 @@ _POSITIVE = click.FloatRange(min=0.0, min_open=True)
     type=_POSITIVE,
     default=0.1,
     show_default=True,
+    callback=_finite,
     help="Formation convergence threshold δ (m): max_j |p_j - p0 - D_j| <= δ.",
 )
 @click.option(
@@ -28,6 +37,7 @@ _POSITIVE = click.FloatRange(min=0.0, min_open=True)
     type=_POSITIVE,
     default=15.0,
     show_default=True,
+    callback=_finite,
     help="Convergence window T_w (s) from the start; the default ends before the first obstacle.",
 )
 @click.option(
@@ -35,6 +45,7 @@ _POSITIVE = click.FloatRange(min=0.0, min_open=True)
     type=_POSITIVE,
     default=0.01,
     show_default=True,
+    callback=_finite,
     help="Attitude convergence threshold on max_j |q~_j| (vector part of the error quaternion).",
 )
 @click.option(
@@ -42,12 +53,14 @@ _POSITIVE = click.FloatRange(min=0.0, min_open=True)
     type=_POSITIVE,
     default=5.0,
     show_default=True,
+    callback=_finite,
     help="The steady residual is the max error over the last SPAN seconds of the window.",
 )
 @click.option(
     "--hold",
     type=click.FloatRange(min=0.0),
     default=None,
+    callback=_finite,
     help="T_c and T_q count only if the error stays within its threshold for HOLD s before the window "
     "ends  [default: one period of the run's slowest disturbance sine, 2π s in paper-sim1; 0 without one]",
 )

@@ -6,6 +6,9 @@ runs at about 1.8 GB/s on the development machine, which made the CRCs about a s
 run; zlib-ng's SIMD implementation gives the same values at about 10 GB/s (docs/performance.md).
 """
 
-from zlib_ng.zlib_ng import crc32
+try:
+    from zlib_ng.zlib_ng import crc32
+except ImportError:  # a platform without zlib-ng wheels: the same values, ~5x slower
+    from zlib import crc32
 
 __all__ = ["crc32"]

@@ -76,6 +76,32 @@ WRITER_QUEUE = 64
 #: Measured (30 s paper-sim1 runs, in-process, interleaved, best/median of 7): 5 ms 0.530/0.630 s,
 #: 0.5 ms 0.514/0.638, 0.2 ms 0.445/0.549, 0.1 ms 0.523/0.581
 WRITER_SWITCH_INTERVAL = 0.0002
+
+
+class _SwitchInterval:
+    """The process-wide switch interval while any log's writer thread runs: lowered by the first
+    thread to start, restored by the last to stop (runs may overlap in threads of one process)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._users = 0
+        self._saved = 0.0
+
+    def acquire(self) -> None:
+        with self._lock:
+            if self._users == 0:
+                self._saved = sys.getswitchinterval()
+                sys.setswitchinterval(min(self._saved, WRITER_SWITCH_INTERVAL))
+            self._users += 1
+
+    def release(self) -> None:
+        with self._lock:
+            self._users -= 1
+            if self._users == 0:
+                sys.setswitchinterval(self._saved)
+
+
+_SWITCH_INTERVAL = _SwitchInterval()
 #: uncompressed size at which the writer closes a chunk
 CHUNK_BYTES = 1024 * 1024
 #: zstd level of the log's chunks. Measured on the chunks of a 20 s paper-sim1 log (93 MB, one idle core,
@@ -608,9 +634,13 @@ class RunLog:
             topic.add_second_table()
         self._ops = queue.Queue(maxsize=WRITER_QUEUE)
         self._thread = threading.Thread(target=self._writer_loop, name="quadfleet-log", daemon=True)
-        self._switch_interval = sys.getswitchinterval()  # restored when the thread stops
-        sys.setswitchinterval(min(self._switch_interval, WRITER_SWITCH_INTERVAL))
-        self._thread.start()
+        _SWITCH_INTERVAL.acquire()  # released when the thread stops
+        try:
+            self._thread.start()
+        except BaseException:
+            _SWITCH_INTERVAL.release()
+            self._ops = None
+            raise
 
     def _writer_loop(self) -> None:
         ops = self._ops
@@ -641,7 +671,7 @@ class RunLog:
             self._ops.put(None)
             self._thread.join()
             self._ops = None
-            sys.setswitchinterval(self._switch_interval)
+            _SWITCH_INTERVAL.release()
 
     # --- per-step logging ---------------------------------------------------------------------------
     def log_signals(self, name: str, t: float) -> None:

@@ -112,6 +112,9 @@ class SafetyMonitor:
       ``M_p <= min_ij (d_ij - 2 r) / 2`` (between followers, minus the contact distance, halved).
     * Each step it computes ``moved >= max_j |p_j - ref_j|``, at N <= ``SUM_BOUND_MAX`` from the sum of all
       squared displacements (one subtraction and one dot product: ~1 us per call), above from the row norms.
+      The compiled loop (``jit_kernels._monitor_flag``) always takes the largest row norm, the tightest
+      form, and calls :meth:`check` only when that bound does not hold; then this looser sum does not
+      hold either. So the two paths may run different numbers of exact tests, never different outcomes.
       By the triangle inequality ``d_jk(now) >= d_jk(ref) - moved`` and ``d_ij(now) >= d_ij(ref) -
       2 moved``, so ``moved < M_o`` proves that no follower is in an obstacle body and ``moved < M_p``
       that no two followers touch: the plain test would not raise, and the step is done.
@@ -340,7 +343,8 @@ def run_scenario(
             active_links(),
         )
         monitor.check(0.0, plant.outputs["position"])
-        progress_every = max(1, n_steps // 200)
+        # 100 updates a run: enough for a progress bar, and the compiled loop's calls end at each of them
+        progress_every = max(1, n_steps // 100)
 
         staged = staging.compiled_staging(log, system, master, log_every, vehicle_every)
         if staged is not None:

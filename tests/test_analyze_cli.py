@@ -239,6 +239,14 @@ def test_real_short_run(tmp_path):
     assert r["sampling"]["plant_rate_hz"] == 1000.0  # not 999.9999999999991 (1 / median of the 1 ms steps)
     assert r["failed_at_s"] is None
     assert not r["window_complete"]
+    # 1 s of log against the 2π s hold time: no convergence time can come out, and a note says why
+    assert r["convergence_time_s"] is None
+    assert any("not longer than the hold time 6.28 s" in n for n in r["notes"])
+    # at δ = 10 m the error settles within the 1 s, but the window is too short for the hold time
+    r = json.loads(_run("analyze", "--json", "--threshold", "10", path).stdout)
+    assert r["convergence_time_s"] is None and "not shown to converge" in r["convergence_reason"]
+    bare = json.loads(_run("analyze", "--json", "--threshold", "10", "--hold", "0", path).stdout)
+    assert 0.0 <= bare["convergence_time_s"] < 1.0
 
 
 def test_the_default_hold_is_one_period_of_the_slowest_disturbance():
@@ -266,7 +274,7 @@ def test_ftc_attitude_dips_below_the_threshold_but_does_not_converge(tmp_path):
     assert held["hold_s"] == pytest.approx(2.0 * math.pi) and bare["hold_s"] == 0.0
     assert 14.0 < bare["attitude_convergence_time_s"] < 15.0  # the last crossing of 0.01, inside the last second
     assert (
-        held["attitude_convergence_time_s"] is None and "a dip, not convergence" in held["attitude_convergence_reason"]
+        held["attitude_convergence_time_s"] is None and "not shown to converge" in held["attitude_convergence_reason"]
     )
     assert held["steady_attitude_residual"] > 0.02  # the oscillation's peak over the last 5 s
     # the formation error converges for good: the same T_c either way

@@ -38,7 +38,7 @@ def _messages(path) -> tuple[list[tuple], dict[str, dict[str, str]]]:
 def _both(tmp_path, monkeypatch, overrides: list[str], scenario: str = "paper-sim1", progress: bool = True):
     """(master result, compiled result, master log, compiled log, progress calls of each).
 
-    ``progress``: with a progress callback (200 calls per run, which also end the compiled loop's
+    ``progress``: with a progress callback (100 calls per run, which also end the compiled loop's
     blocks); without one the blocks run through up to ``SCENE_ROWS`` scene updates.
     """
     out = []
@@ -221,6 +221,23 @@ def test_the_log_writer_thread_changes_no_byte(tmp_path, monkeypatch):
     assert all(abs(x - short) < 1e-9 for x in seen[1:])
     run_scenario(sc, tmp_path / "sync.mcap", handle_signals=False, background_log=False)
     assert (tmp_path / "thread.mcap").read_bytes() == (tmp_path / "sync.mcap").read_bytes()
+
+
+def test_overlapping_writer_threads_restore_the_switch_interval_once():
+    """Runs in two threads of one process: the first to start lowers the interval, the last to stop
+    restores it, whatever the order (each saving its own start value would leave it lowered)."""
+    import sys
+
+    from quadfleet.cosim.mcap_log import WRITER_SWITCH_INTERVAL, _SwitchInterval
+
+    before = sys.getswitchinterval()
+    shared = _SwitchInterval()
+    shared.acquire()  # run A starts
+    shared.acquire()  # run B starts
+    shared.release()  # A ends first
+    assert abs(sys.getswitchinterval() - min(before, WRITER_SWITCH_INTERVAL)) < 1e-9
+    shared.release()  # B ends
+    assert sys.getswitchinterval() == before
 
 
 def test_a_failure_on_the_writer_thread_reaches_the_run(tmp_path, monkeypatch):

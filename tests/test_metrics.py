@@ -104,7 +104,7 @@ def test_hold_time_tells_a_dip_at_the_end_of_the_window_from_convergence():
     assert settling(t, e, 0.1, window=13.0).time == pytest.approx(dip, abs=1e-6)
     assert settling(t, e, 0.1, window=13.0, hold=1.0).time == pytest.approx(dip, abs=1e-6)  # held 1.077 s
     s = settling(t, e, 0.1, window=13.0, hold=2.0 * math.pi)
-    assert s.time is None and "a dip, not convergence" in s.reason and "last 1.077 s" in s.reason
+    assert s.time is None and "not shown to converge" in s.reason and "last 1.077 s" in s.reason
     # an error that converged long before the window ends is not affected
     t2 = np.arange(0.0, 15.0001, 0.01)
     c = np.exp(-t2)
