@@ -28,6 +28,13 @@ def main() -> None:
     """
 
 
+#: what the progress bar says when a run has not made its first progress after a few seconds
+SLOW_START_HINT = (
+    "no progress after 3 s: numba is probably compiling the kernels (the first run after an install or a "
+    "code change takes 20-40 s; they are cached afterwards)"
+)
+
+
 @main.command()
 @click.argument("scenario", required=False, default=None)
 @click.option(
@@ -55,7 +62,8 @@ def run(scenario: str | None, output: str | None, overrides: tuple[str, ...], qu
     try:
         sc = load_scenario(scenario, overrides)
         out = output or f"{sc.get('name') or (scenario or DEFAULT_SCENARIO)}.mcap"
-        bar = None if quiet else ProgressBar(f"{sc.get('name', 'run')} [{sc['method']}]", float(sc["duration"]))
+        bar = None if quiet else ProgressBar(f"{sc.get('name', 'run')} [{sc['method']}]", float(sc["duration"]),
+                                             slow_start_hint=SLOW_START_HINT)  # fmt: skip
         result = run_scenario(sc, out, progress=None if bar is None else bar.update)
     except (ScenarioError, ConnectionError_) as exc:
         _fail_input(exc)

@@ -3,13 +3,27 @@
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 
 class ProgressBar:
-    """Shows done/total with elapsed wall time and, for simulations, the real-time factor."""
+    """Shows done/total with elapsed wall time and, for simulations, the real-time factor.
 
-    def __init__(self, label: str, sim_duration: float | None = None, stream=None, width: int = 30):
+    ``slow_start_hint``: a line written once if no update has come ``hint_after`` seconds after the bar
+    was made (the first run after an install compiles the numba kernels for tens of seconds before the
+    first step, and a bar that never moves looks like a hang).
+    """
+
+    def __init__(
+        self,
+        label: str,
+        sim_duration: float | None = None,
+        stream=None,
+        width: int = 30,
+        slow_start_hint: str | None = None,
+        hint_after: float = 3.0,
+    ):
         self.label = label
         self.sim_duration = sim_duration
         self.stream = stream or sys.stderr
@@ -18,8 +32,29 @@ class ProgressBar:
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._last_decile = -1
         self._drawn = False
+        self._lock = threading.Lock()
+        self._updated = False
+        self._timer: threading.Timer | None = None
+        if slow_start_hint:
+            self._timer = threading.Timer(hint_after, self._hint, args=(slow_start_hint,))
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _hint(self, text: str) -> None:
+        with self._lock:
+            if not self._updated:
+                self.stream.write(text + "\n")
+                self.stream.flush()
+
+    def _stop_hint(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
 
     def update(self, done: int, total: int, note: str = "") -> None:
+        with self._lock:
+            self._updated = True
+        self._stop_hint()
         frac = done / total if total else 1.0
         elapsed = time.perf_counter() - self.start
         filled = int(round(frac * self.width))
@@ -41,6 +76,9 @@ class ProgressBar:
         self.stream.flush()
 
     def close(self) -> None:
+        with self._lock:
+            self._updated = True
+        self._stop_hint()
         if self.tty and self._drawn:
             self.stream.write("\n")
             self.stream.flush()
