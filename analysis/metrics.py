@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -129,15 +130,11 @@ def settling(
 
 
 def convergence_time(
-    t: np.ndarray,
-    err: np.ndarray,
-    delta: float,
-    window: float | None = None,
-    interpolate: bool = True,
-    hold: float = 0.0,
+    t: np.ndarray, err: np.ndarray, delta: float, window: float | None = None, **options: Any
 ) -> float | None:
-    """T_c(δ) of :func:`settling` (``None`` if the error never stays below δ within the window)."""
-    return settling(t, err, delta, window, interpolate, hold).time
+    """T_c(δ) of :func:`settling` (``None`` if the error never stays below δ within the window);
+    ``options``: its ``interpolate`` and ``hold``."""
+    return settling(t, err, delta, window, **options).time
 
 
 def residual(t: np.ndarray, err: np.ndarray, start: float, end: float) -> float | None:

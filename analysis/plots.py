@@ -30,6 +30,7 @@ from quadfleet.analysis.metrics import (
     pair_indices,
     row_norm,
 )
+from quadfleet.analysis.report import disturbance_hold
 from quadfleet.analysis.runseries import RunSeries, load_run
 
 if TYPE_CHECKING:
@@ -264,7 +265,7 @@ def fig_formation_errors(run: RunSeries, threshold: float = 0.1, window: float =
     tt, e = envelope(run.t, err)
     axes[3].semilogy(tt, _positive(e), color="k", lw=1.1, label=r"$\mathrm{max}_j \|\xi_j\|$")
     axes[3].axhline(threshold, color="tab:red", ls="--", lw=1.0, label=f"δ = {threshold:g} m")
-    t_c = convergence_time(run.t, err, threshold, window)
+    t_c = convergence_time(run.t, err, threshold, window, hold=disturbance_hold(run.scenario))  # as `analyze`
     if t_c is not None:
         for ax in axes:
             ax.axvline(t_c, color="0.4", ls=":", lw=1.0)
