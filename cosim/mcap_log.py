@@ -504,11 +504,24 @@ def _links_template() -> bytes:
 _SCENE_TEMPLATE = _template({"deletions": [], "entities": [_HOLE]}, 1)
 
 
+def replace_with_new_file(path: Path) -> None:
+    """Remove an earlier regular file at ``path``, so that the log is written to a new file.
+
+    Why not truncate it: on ext4 (``auto_da_alloc``) a file truncated to zero and written again is
+    flushed to disk when it is closed, and freeing its old blocks happens in the writing process. An
+    earlier 130 MB log made a 75 s run ~0.3-0.5 s slower that way (docs/performance.md). The old
+    log is gone either way; a symlink or anything else that is not a regular file is left to ``open``.
+    """
+    if path.is_file() and not path.is_symlink():
+        path.unlink()
+
+
 class RunLog:
     """Writes one run's MCAP file. Always call :meth:`finish` (the runner does, on every exit path)."""
 
     def __init__(self, path: str | Path, scenario_toml: str, software: dict[str, str]):
         self.path = Path(path)
+        replace_with_new_file(self.path)
         self._fh: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         self.writer = FastMcapWriter(self._fh, chunk_size=CHUNK_BYTES, compression_level=ZSTD_LEVEL)
         self.writer.start(profile="", library="quadfleet")

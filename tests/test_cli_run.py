@@ -81,6 +81,24 @@ def test_same_scenario_same_bytes(tmp_path):
     assert digests[0] == digests[1]
 
 
+def test_an_earlier_log_is_replaced_and_a_symlink_written_through(tmp_path):
+    """The log goes to a new file (an earlier one is removed, not truncated: docs/performance.md), with
+    the same bytes as a log written where nothing was; a symlink is written through, not replaced."""
+    fresh, old, keep = tmp_path / "fresh.mcap", tmp_path / "old.mcap", tmp_path / "keep.mcap"
+    earlier = b"an earlier, longer log " * 10_000
+    old.write_bytes(earlier)
+    os.link(old, keep)  # a second name of the earlier file: truncating it in place would empty this too
+    for out in (fresh, old):
+        assert run_cli("run", "--quiet", "--set", "duration=0.05", "-o", str(out))[0] == 0
+    assert old.read_bytes() == fresh.read_bytes()
+    assert keep.read_bytes() == earlier
+    target, link = tmp_path / "target.mcap", tmp_path / "link.mcap"
+    target.write_bytes(b"x")
+    link.symlink_to(target)
+    assert run_cli("run", "--quiet", "--set", "duration=0.05", "-o", str(link))[0] == 0
+    assert link.is_symlink() and target.read_bytes() == fresh.read_bytes()
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [
