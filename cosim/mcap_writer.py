@@ -59,7 +59,9 @@ class FastMcapWriter:
         self._zstd = zstandard.ZstdCompressor(level=compression_level)
         self._schemas: list[bytes] = []
         self._channels: list[bytes] = []
-        self._chunk = bytearray()
+        # the open chunk's records, built in place: ``_buf[:_fill]`` (grown when a message does not fit)
+        self._buf = np.empty(chunk_size + (1 << 16), dtype=np.uint8)
+        self._fill = 0
         self._chunk_index: dict[int, list[tuple[int, int]]] = {}
         self._chunk_start = 0
         self._chunk_end = 0
@@ -107,7 +109,7 @@ class FastMcapWriter:
     def _chunk_index_of(self, channel_id: int, t_first: int, t_last: int) -> list:
         """Before messages of ``channel_id`` with log times in [t_first, t_last] join the current chunk:
         widen the chunk's time range and return the channel's message index list in this chunk."""
-        if not self._chunk:
+        if not self._fill:
             self._chunk_start, self._chunk_end = t_first, t_last
         self._chunk_start = min(self._chunk_start, t_first)
         self._chunk_end = max(self._chunk_end, t_last)
@@ -124,14 +126,24 @@ class FastMcapWriter:
             self._start_time = t_first
         if t_last > self._end_time:
             self._end_time = t_last
-        if len(self._chunk) >= self._chunk_size:
+        if self._fill >= self._chunk_size:
             self._flush_chunk()
 
+    def _reserve(self, n: int) -> np.ndarray:
+        """The next ``n`` bytes of the open chunk, as a view to fill in (the chunk grows by them)."""
+        start, end = self._fill, self._fill + n
+        if end > len(self._buf):  # a message larger than the room left: a larger buffer, the records kept
+            grown = np.empty(max(end, 2 * len(self._buf)), dtype=np.uint8)
+            grown[:start] = self._buf[:start]
+            self._buf = grown
+        self._fill = end
+        return self._buf[start:end]
+
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
-        chunk = self._chunk
-        self._chunk_index_of(channel_id, log_time, log_time).append((log_time, len(chunk)))
-        chunk += _MSG_HEAD.pack(OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
-        chunk += data
+        self._chunk_index_of(channel_id, log_time, log_time).append((log_time, self._fill))
+        out = self._reserve(31 + len(data))
+        _MSG_HEAD.pack_into(out, 0, OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        out[31:] = np.frombuffer(data, dtype=np.uint8)
         self._added(channel_id, 1, log_time, log_time)
 
     def add_message_block(
@@ -141,25 +153,29 @@ class FastMcapWriter:
 
         ``log_times`` (M,) int64 ns in non-decreasing order (publish time = log time); ``payloads`` (M, L) uint8
         (any strides), each message's data ``prefix + payloads[k]``; sequences ``first_sequence,
-        first_sequence + 1, ...``. The records are built in one (M, 31 + len(prefix) + L) uint8 array:
-        the headers through a structured view of its first 31 columns, the data by one strided copy, and
-        the array is appended to the chunk without another copy. The file bytes equal those of M
-        :meth:`add_message` calls (tested). This is the log's hot path: well under 1 µs per message.
+        first_sequence + 1, ...``. The records are built in place in the chunk's buffer, as one
+        (M, 31 + len(prefix) + L) uint8 view: the headers through a structured view of its first 31
+        columns, the data by one strided copy (no other copy before zstd reads the chunk). The file bytes
+        equal those of M :meth:`add_message` calls (tested). This is the log's hot path: well under 1 µs
+        per message.
         """
         m = len(log_times)
         if m == 0:
             return
         size = len(prefix) + payloads.shape[1]
         record = 31 + size
-        room = -(-(self._chunk_size - len(self._chunk)) // record)  # messages until the chunk is full
+        room = -(-(self._chunk_size - self._fill) // record)  # messages until the chunk is full
         if 0 < room < m:  # split where single messages would start a new chunk: the same bytes
             self.add_message_block(channel_id, log_times[:room], payloads[:room], first_sequence, prefix)
             self.add_message_block(channel_id, log_times[room:], payloads[room:], first_sequence + room, prefix)
             return
-        raw = np.empty((m, record), dtype=np.uint8)
+        times = np.asarray(log_times, dtype=np.int64)
+        t_first, t_last = int(times[0]), int(times[-1])
+        index = self._chunk_index_of(channel_id, t_first, t_last)  # before the records join the chunk
+        offset0 = self._fill
+        raw = self._reserve(m * record).reshape(m, record)
         head = raw.view(np.dtype({"names": _HEAD_NAMES, "formats": _HEAD_FORMATS, "offsets": _HEAD_OFFSETS,
                                   "itemsize": record})).reshape(m)  # fmt: skip
-        times = np.asarray(log_times, dtype=np.int64)
         head["op"] = OP_MESSAGE
         head["len"] = 22 + size
         head["ch"] = channel_id
@@ -169,23 +185,20 @@ class FastMcapWriter:
         if prefix:
             raw[:, 31 : 31 + len(prefix)] = np.frombuffer(prefix, dtype=np.uint8)
         raw[:, 31 + len(prefix) :] = payloads
-        chunk = self._chunk
-        t_first, t_last = int(times[0]), int(times[-1])
-        offsets = len(chunk) + np.arange(m, dtype=np.int64) * record
-        self._chunk_index_of(channel_id, t_first, t_last).append(np.stack([times, offsets], axis=1).astype("<u8"))
-        chunk += memoryview(raw).cast("B")
+        offsets = offset0 + np.arange(m, dtype=np.int64) * record
+        index.append(np.stack([times, offsets], axis=1).astype("<u8"))
         self._added(channel_id, m, t_first, t_last)
 
     def _flush_chunk(self) -> None:
         """Close the current chunk and write it."""
-        if not self._chunk:
+        if not self._fill:
             return
-        job = (self._chunk, self._chunk_index, self._chunk_start, self._chunk_end)
-        self._chunk = bytearray()
+        job = (memoryview(self._buf[: self._fill]), self._chunk_index, self._chunk_start, self._chunk_end)
         self._chunk_index = {}
-        self._write_chunk(*job)
+        self._write_chunk(*job)  # done with the buffer's bytes before the next record reuses them
+        self._fill = 0
 
-    def _write_chunk(self, raw: bytearray, chunk_index: dict, chunk_start: int, chunk_end: int) -> None:
+    def _write_chunk(self, raw: memoryview, chunk_index: dict, chunk_start: int, chunk_end: int) -> None:
         """Compress and write one chunk, its message indexes, and remember its chunk index record."""
         comp = self._zstd.compress(raw)
         head = (
