@@ -79,7 +79,9 @@ def test_threshold_and_window_options(demo):
     assert r["convergence_time_s"] == pytest.approx(fixed_time_time_to_go(9.0) - fixed_time_time_to_go(0.5), abs=1e-3)
     r = json.loads(_run("analyze", "--json", "--window", "0.5", path).stdout)  # too short to settle
     assert r["convergence_time_s"] is None and "above the threshold" in r["convergence_reason"]
-    assert r["combined_convergence_time_s"] is None and r["steady_residual_m"] is None
+    assert r["combined_convergence_time_s"] is None
+    # not settled, completed: the residual is the largest error over the (shorter) window
+    assert r["steady_residual_interval_s"] == pytest.approx([0.0, 0.5]) and r["steady_residual_m"] > 0.1
     assert _run("analyze", "--threshold", "-1", path).exit_code == 2
 
 
