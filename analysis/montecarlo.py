@@ -1,7 +1,9 @@
 """The Monte Carlo study of the paper's Simulation II (Table 1): runs, executors, summary tables.
 
 A study flies R perturbed initial states (``analysis.sampling``, spec §6.4: one seeded generator, the
-same draws for every method) with each of the chosen methods, one simulation per task, and reports per
+same draws for every method) with each of the chosen methods, one simulation per task; run r also gets
+its own scenario seed (:func:`run_seed`), so random fault models (link failures, sensor noise) draw a
+new realisation per run, the same for every method. It reports per
 method the Remark 6 statistics of the formation convergence time T_c(δ) (mean, population variance with
 division by n, min, max) and the failures (spec §6.1, §6.3).
 
@@ -64,6 +66,7 @@ from quadfleet.analysis.report import (
 from quadfleet.analysis.runseries import load_run
 from quadfleet.analysis.sampling import InitialStateDraws, draw_initial_states
 from quadfleet.errors import QuadfleetError, ScenarioError
+from quadfleet.seeds import seed_stream
 
 DEFAULT_METHODS = ("aftntsc", "ftc", "ccfc")
 DEFAULT_RUNS = 20
@@ -208,11 +211,24 @@ def _check_settings(s: StudySettings) -> None:
             raise ScenarioError("--set", o, "the methods of a study are chosen with --methods")
 
 
+#: the entropy word that separates the runs' scenario seeds from other streams of the study seed
+RUN_SEED_STREAM = 101
+
+
+def run_seed(study_seed: int, r: int) -> int:
+    """The scenario seed of run ``r`` (0-based): each run's random fault models (link failures, sensor
+    noise) get their own realisation, and every method flies run ``r`` with the same one (common random
+    numbers, like the initial states)."""
+    return seed_stream(study_seed, RUN_SEED_STREAM, r)
+
+
 def run_scenario_dict(base: dict[str, Any], draws: InitialStateDraws, r: int, method: str) -> dict[str, Any]:
-    """The scenario of run ``r`` (0-based): ``base`` with the drawn initial positions and quaternions."""
+    """The scenario of run ``r`` (0-based): ``base`` with the drawn initial positions and quaternions and
+    the run's seed (:func:`run_seed`)."""
     sc = copy.deepcopy(base)
     sc["fleet"]["initial_position"] = draws.initial_position[r].tolist()
     sc["fleet"]["initial_quaternion"] = draws.quaternion[r].tolist()
+    sc["seed"] = run_seed(draws.seed, r)
     sc["name"] = f"{base.get('name') or 'scenario'}-mc-{method}-{r + 1:03d}"
     return sc
 
@@ -872,7 +888,12 @@ def dumps_json(obj: Any) -> str:
 def write_samples(study: Study) -> Path:
     """``samples.json``: the draws (written before the first run, so an interrupted study keeps them)."""
     study.outdir.mkdir(parents=True, exist_ok=True)
-    d = {"scenario": study.name, "methods": list(study.settings.methods), **study.draws.to_dict()}
+    d = {
+        "scenario": study.name,
+        "methods": list(study.settings.methods),
+        **study.draws.to_dict(),
+        "run_seeds": [run_seed(study.draws.seed, r) for r in range(study.draws.runs)],
+    }
     path = study.outdir / "samples.json"
     path.write_text(dumps_json(d))
     return path

@@ -30,6 +30,7 @@ from quadfleet.components.interface import Component
 from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.schema import adjacency_matrix, pinning_vector
+from quadfleet.seeds import seed_stream
 
 SENSED = ("position", "velocity", "quaternion", "angular_velocity")
 SEED_STREAM = {"sensing": 1, "links": 2}
@@ -37,8 +38,7 @@ SEED_STREAM = {"sensing": 1, "links": 2}
 
 def derived_seed(seed: int, model: str) -> int:
     """An independent 63-bit seed for one fault model from the scenario seed."""
-    state = np.random.SeedSequence([int(seed), SEED_STREAM[model]]).generate_state(2, dtype=np.uint32)
-    return int((int(state[0]) << 31) ^ int(state[1])) & ((1 << 63) - 1)
+    return seed_stream(seed, SEED_STREAM[model])
 
 
 def _is_off(table: dict, defaults: dict[str, Any]) -> bool:

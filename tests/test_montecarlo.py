@@ -16,6 +16,7 @@ import pytest
 from click.testing import CliRunner
 
 from quadfleet.analysis import montecarlo as mc
+from quadfleet.analysis.logreader import read_log
 from quadfleet.analysis.metrics import population_statistics
 from quadfleet.analysis.report import analyze_log
 from quadfleet.analysis.runseries import load_run
@@ -174,6 +175,23 @@ def test_each_method_starts_from_the_saved_draws(local_study):
             assert sc["method"] == m
             assert np.array_equal(sc["fleet"]["initial_position"], draw["initial_position"])
             assert np.array_equal(sc["fleet"]["initial_quaternion"], draw["initial_quaternion"])
+            assert sc["seed"] == samples["run_seeds"][r - 1]  # the run's random faults: the same for every method
+    assert len(set(samples["run_seeds"])) == 3 and samples["run_seeds"][0] == mc.run_seed(samples["seed"], 0)
+
+
+def test_every_run_draws_its_own_link_failures(tmp_path):
+    """With a link-failure model the runs of a study see different outage histories (their scenario
+    seeds differ), and run r of every method the same one."""
+    args = ("--runs", "2", "--methods", "aftntsc,ftc", "--set", "duration=2", "--window", "2", "--hold", "0",
+            "--set", "faults.links.failure_rate=2", "-q", "-o", tmp_path / "f")  # fmt: skip
+    assert cli(*args).exit_code == 0
+
+    def outages(name: str) -> np.ndarray:
+        run = read_log(tmp_path / "f" / "runs" / name, {"/signals/links": ["link_active"]})
+        return run.series["/signals/links"]["link_active"]
+
+    a1, a2, f1 = outages("aftntsc-001.mcap"), outages("aftntsc-002.mcap"), outages("ftc-001.mcap")
+    assert not np.array_equal(a1, a2) and np.array_equal(a1, f1) and not a1.all()
 
 
 def test_one_worker_gives_identical_tables(local_study, tmp_path):
