@@ -215,11 +215,12 @@ def _check_settings(s: StudySettings) -> None:
 RUN_SEED_STREAM = 101
 
 
-def run_seed(study_seed: int, r: int) -> int:
+def run_seed(study_seed: int, scenario_seed: int, r: int) -> int:
     """The scenario seed of run ``r`` (0-based): each run's random fault models (link failures, sensor
     noise) get their own realisation, and every method flies run ``r`` with the same one (common random
-    numbers, like the initial states)."""
-    return seed_stream(study_seed, RUN_SEED_STREAM, r)
+    numbers, like the initial states). The scenario's own seed is part of it, so ``--set seed=...`` (or a
+    sweep over ``seed``) still changes the realisations when ``--seed`` fixes the initial states."""
+    return seed_stream(study_seed, RUN_SEED_STREAM, scenario_seed, r)
 
 
 def run_scenario_dict(base: dict[str, Any], draws: InitialStateDraws, r: int, method: str) -> dict[str, Any]:
@@ -228,7 +229,7 @@ def run_scenario_dict(base: dict[str, Any], draws: InitialStateDraws, r: int, me
     sc = copy.deepcopy(base)
     sc["fleet"]["initial_position"] = draws.initial_position[r].tolist()
     sc["fleet"]["initial_quaternion"] = draws.quaternion[r].tolist()
-    sc["seed"] = run_seed(draws.seed, r)
+    sc["seed"] = run_seed(draws.seed, int(base.get("seed", 0)), r)
     sc["name"] = f"{base.get('name') or 'scenario'}-mc-{method}-{r + 1:03d}"
     return sc
 
@@ -892,7 +893,7 @@ def write_samples(study: Study) -> Path:
         "scenario": study.name,
         "methods": list(study.settings.methods),
         **study.draws.to_dict(),
-        "run_seeds": [run_seed(study.draws.seed, r) for r in range(study.draws.runs)],
+        "run_seeds": [t.scenario["seed"] for t in study.tasks if t.method == study.settings.methods[0]],
     }
     path = study.outdir / "samples.json"
     path.write_text(dumps_json(d))

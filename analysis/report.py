@@ -9,8 +9,9 @@ and torque; how the run ended.
 
 Steady residual: the largest E(t) over the last ``residual_span`` seconds of the window, or from T_c
 if that is later (by definition E ≤ δ from T_c on, so the maximum over [T_c, T_w] alone would just
-be ≈ δ and say nothing about the steady state). A run that completed without settling gets it too
-(the largest error over the last span: how far from the formation it stays); a diverged run does not.
+be ≈ δ and say nothing about the steady state). A run that completed without settling gets it too,
+over the last span (how far from the formation it stays), when the window is at least that long;
+runs that stopped early and did not settle get none.
 
 Hold time: T_c and T_q count only if the error stays within its threshold for at least ``hold``
 seconds before the window ends; by default one period 2π/ω of the run's slowest disturbance sine
@@ -257,14 +258,16 @@ def analyze_run(
     out["combined_convergence_time_s"] = _max_or_none(out["convergence_time_s"], out["attitude_convergence_time_s"])
 
     # --- steady residual ------------------------------------------------------------------------
-    # over the last span of the window, from T_c if later; also for a run that did not settle (how far
-    # from the formation it stays), but not for a run that diverged (no steady state to speak of)
-    a = pos.window_end - residual_span if pos.time is None else max(pos.time, pos.window_end - residual_span)
-    a = max(a, float(run.t[0])) if len(run.t) else a
-    value = metrics.residual(run.t, err, a, pos.window_end) if not status["diverged"] else None
-    out["steady_residual_m"] = _num(value)
-    out["steady_residual_interval_s"] = [a, pos.window_end] if out["steady_residual_m"] is not None else None
-    if att is not None and out["steady_residual_m"] is not None:
+    # over the last span of the window, from T_c if later; for a run that completed without settling
+    # over the last span too (how far from the formation it stays), if the window is that long
+    a: float | None = None
+    if pos.time is not None:
+        a = max(pos.time, pos.window_end - residual_span)
+    elif status["status"] == "completed" and len(run.t) and pos.window_end - residual_span >= float(run.t[0]):
+        a = pos.window_end - residual_span
+    out["steady_residual_m"] = None if a is None else _num(metrics.residual(run.t, err, a, pos.window_end))
+    out["steady_residual_interval_s"] = None if a is None else [a, pos.window_end]
+    if att is not None and a is not None:
         out["steady_attitude_residual"] = _num(metrics.residual(att[0], att_err, a, pos.window_end))
     out.setdefault("steady_attitude_residual", None)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 
 import click
 
@@ -30,8 +31,8 @@ def main() -> None:
 
 #: what the progress bar says when a run has not made its first progress after a few seconds
 SLOW_START_HINT = (
-    "no progress after 3 s: numba is probably compiling the kernels (the first run after an install or a "
-    "code change takes 20-40 s; they are cached afterwards)"
+    "no progress after 3 s: on the first run after an install or a code change numba compiles the kernels "
+    "(20-40 s, cached afterwards); large fleets also take a while to start"
 )
 
 
@@ -59,17 +60,21 @@ def run(scenario: str | None, output: str | None, overrides: tuple[str, ...], qu
     from quadfleet.errors import ConnectionError_, ScenarioError
     from quadfleet.scenarios.loader import DEFAULT_SCENARIO, load_scenario
 
+    bar = None
     try:
         sc = load_scenario(scenario, overrides)
         out = output or f"{sc.get('name') or (scenario or DEFAULT_SCENARIO)}.mcap"
+        if scenario and Path(scenario).is_file() and Path(out).resolve() == Path(scenario).resolve():
+            raise ScenarioError("--output", out, "is the scenario file itself")
         bar = None if quiet else ProgressBar(f"{sc.get('name', 'run')} [{sc['method']}]", float(sc["duration"]),
                                              slow_start_hint=SLOW_START_HINT)  # fmt: skip
         result = run_scenario(sc, out, progress=None if bar is None else bar.update)
     except (ScenarioError, ConnectionError_) as exc:
         _fail_input(exc)
         return
-    if bar is not None:
-        bar.close()
+    finally:
+        if bar is not None:
+            bar.close()
     from quadfleet.analysis.report import end_summary  # the wording `quadfleet analyze` uses too
 
     click.echo(

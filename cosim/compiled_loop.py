@@ -178,6 +178,16 @@ class CompiledLoop:
                 self.comps[name].time = t + h
 
 
+def check_forced(system, master, monitor) -> None:
+    """With ``QUADFLEET_STEP_LOOP=compiled``, the ScenarioError of a run the loop does not cover, raised
+    before the runner creates the log (bad input writes nothing and leaves an earlier log alone);
+    :func:`prepare` checks again once the run is set up."""
+    if loop_mode() == "compiled":
+        reason = _not_covered_by_structure(system, master, monitor)
+        if reason is not None:
+            raise ScenarioError(ENV, "compiled", f"this run cannot take the compiled loop: {reason}")
+
+
 def prepare(system, master, log, monitor, staging) -> tuple[CompiledLoop | None, str]:
     """(the loop, ``"compiled"``) when this run may take it, else (None, ``"master: <reason>"``).
 
@@ -213,9 +223,13 @@ def _method(comps: dict) -> str | None:
 
 
 def _not_covered(system, master, monitor) -> str | None:
-    """Why the compiled loop does not cover this system (None: it does)."""
+    """Why the compiled loop does not cover this system (None: it does); after ``master.initialize``."""
+    return _not_covered_by_structure(system, master, monitor) or _not_covered_once_set_up(system, master)
+
+
+def _not_covered_by_structure(system, master, monitor) -> str | None:
+    """The reasons known from the built system alone (before ``master.initialize``)."""
     from quadfleet.components.leader import LeaderReference
-    from quadfleet.components.outer_common import SPARSE_MIN_AGENTS
     from quadfleet.components.plant import QuadrotorPlant
 
     if not all(hasattr(monitor, a) for a in ("obstacle_margin", "pair_margin", "_ref")):
@@ -238,6 +252,15 @@ def _not_covered(system, master, monitor) -> str | None:
         return f"scheme {system.scheme}"
     if any(master.rates[n] != 1 for n in ROLES):
         return "multi-rate schedule"
+    return None
+
+
+def _not_covered_once_set_up(system, master) -> str | None:
+    """The reasons that need the components initialised (their kernels, links, inputs)."""
+    from quadfleet.components.outer_common import SPARSE_MIN_AGENTS
+
+    comps = system.components
+    method = _method(comps)
     outer, inner, plant, leader = (comps[n] for n in ROLES)
     h = float(system.step)
     if outer._kernels is None or inner._kernels is None or plant._kernels is None:

@@ -13,6 +13,7 @@ Metadata: ``scenario``, ``software``, ``run`` (the final status, written when th
 from __future__ import annotations
 
 import json
+import os
 import queue
 import sys
 import threading
@@ -510,10 +511,15 @@ def replace_with_new_file(path: Path) -> None:
     Why not truncate it: on ext4 (``auto_da_alloc``) a file truncated to zero and written again is
     flushed to disk when it is closed, and freeing its old blocks happens in the writing process. An
     earlier 130 MB log made a 75 s run ~0.3-0.5 s slower that way (docs/performance.md). The old
-    log is gone either way; a symlink or anything else that is not a regular file is left to ``open``.
+    log is gone either way. Left to ``open``: a symlink or anything else that is not a regular file; a
+    file this process may not write (``open`` then fails, as it would have); a file it may not remove
+    (a folder it cannot write, someone else's file in a sticky ``/tmp``: ``open`` truncates it).
     """
-    if path.is_file() and not path.is_symlink():
-        path.unlink()
+    if path.is_file() and not path.is_symlink() and os.access(path, os.W_OK):
+        try:
+            path.unlink()
+        except OSError:
+            pass
 
 
 class RunLog:
@@ -827,7 +833,10 @@ class RunLog:
         self._op_error_raised = True
         self._stop_writer_thread()
         self._fh.close()
-        self.path.unlink(missing_ok=True)
+        if self.path.is_symlink():  # written through: leave the link, empty what this run wrote there
+            open(self.path, "wb").close()
+        else:
+            self.path.unlink(missing_ok=True)
         self.finished = True
 
     def _finish_file(self, meta: dict[str, str]) -> None:

@@ -132,7 +132,7 @@ class FastMcapWriter:
     def _reserve(self, n: int) -> np.ndarray:
         """The next ``n`` bytes of the open chunk, as a view to fill in (the chunk grows by them)."""
         start, end = self._fill, self._fill + n
-        if end > len(self._buf):  # a message larger than the room left: a larger buffer, the records kept
+        if end > len(self._buf):  # a message larger than the room left: a larger buffer (kept), the records too
             grown = np.empty(max(end, 2 * len(self._buf)), dtype=np.uint8)
             grown[:start] = self._buf[:start]
             self._buf = grown
@@ -195,8 +195,8 @@ class FastMcapWriter:
             return
         job = (memoryview(self._buf[: self._fill]), self._chunk_index, self._chunk_start, self._chunk_end)
         self._chunk_index = {}
-        self._write_chunk(*job)  # done with the buffer's bytes before the next record reuses them
-        self._fill = 0
+        self._fill = 0  # the chunk leaves the writer even if writing it fails (its records and index alike)
+        self._write_chunk(*job)  # synchronous: done with the buffer's bytes before a record reuses them
 
     def _write_chunk(self, raw: memoryview, chunk_index: dict, chunk_start: int, chunk_end: int) -> None:
         """Compress and write one chunk, its message indexes, and remember its chunk index record."""

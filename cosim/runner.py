@@ -287,6 +287,7 @@ def run_scenario(
     monitor = SafetyMonitor(sc)
     plant = comps["plant"]
     leader = comps["leader"]
+    compiled_loop.check_forced(system, master, monitor)  # before the log: bad input writes nothing
 
     stop = _StopFlag()
     previous = {}

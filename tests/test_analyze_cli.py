@@ -80,8 +80,12 @@ def test_threshold_and_window_options(demo):
     r = json.loads(_run("analyze", "--json", "--window", "0.5", path).stdout)  # too short to settle
     assert r["convergence_time_s"] is None and "above the threshold" in r["convergence_reason"]
     assert r["combined_convergence_time_s"] is None
-    # not settled, completed: the residual is the largest error over the (shorter) window
-    assert r["steady_residual_interval_s"] == pytest.approx([0.0, 0.5]) and r["steady_residual_m"] > 0.1
+    # not settled in a window shorter than the residual span: no residual (it would be the transient)
+    assert r["steady_residual_m"] is None and r["steady_residual_interval_s"] is None
+    # ... with a span that fits in it: the largest error over its last 0.2 s
+    r = json.loads(_run("analyze", "--json", "--window", "0.5", "--residual-span", "0.2", path).stdout)
+    assert r["convergence_time_s"] is None and r["steady_residual_interval_s"] == pytest.approx([0.3, 0.5])
+    assert r["steady_residual_m"] > 0.1
     assert _run("analyze", "--threshold", "-1", path).exit_code == 2
 
 

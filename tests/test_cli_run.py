@@ -81,6 +81,14 @@ def test_same_scenario_same_bytes(tmp_path):
     assert digests[0] == digests[1]
 
 
+def test_the_scenario_file_is_not_overwritten_by_its_log(tmp_path):
+    src = tmp_path / "mine.toml"
+    src.write_text('extends = "paper-sim1"\nduration = 0.01\n')
+    code, _, err = run_cli("run", str(src), "-o", str(src))
+    assert code == 2 and "--output" in err and "scenario file itself" in err
+    assert src.read_text() == 'extends = "paper-sim1"\nduration = 0.01\n'
+
+
 def test_an_earlier_log_is_replaced_and_a_symlink_written_through(tmp_path):
     """The log goes to a new file (an earlier one is removed, not truncated: docs/performance.md), with
     the same bytes as a log written where nothing was; a symlink is written through, not replaced."""

@@ -151,7 +151,11 @@ def test_a_forced_compiled_loop_on_an_uncovered_run_writes_nothing(tmp_path, mon
     sc = load_scenario("paper-sim1", ["duration=0.01", 'timing.scheme="jacobi"'])
     with pytest.raises(ScenarioError, match="scheme jacobi"):
         run_scenario(sc, out, handle_signals=False)
-    assert not out.exists()
+    assert out.read_bytes() == b"x"  # refused before the log was opened: an earlier file is left alone
+    fresh = tmp_path / "fresh.mcap"
+    with pytest.raises(ScenarioError, match="scheme jacobi"):
+        run_scenario(sc, fresh, handle_signals=False)
+    assert not fresh.exists()
 
 
 def test_uncovered_runs_take_the_master_and_say_why(tmp_path, monkeypatch):

@@ -176,7 +176,19 @@ def test_each_method_starts_from_the_saved_draws(local_study):
             assert np.array_equal(sc["fleet"]["initial_position"], draw["initial_position"])
             assert np.array_equal(sc["fleet"]["initial_quaternion"], draw["initial_quaternion"])
             assert sc["seed"] == samples["run_seeds"][r - 1]  # the run's random faults: the same for every method
-    assert len(set(samples["run_seeds"])) == 3 and samples["run_seeds"][0] == mc.run_seed(samples["seed"], 0)
+    assert len(set(samples["run_seeds"])) == 3 and samples["run_seeds"][0] == mc.run_seed(samples["seed"], 0, 0)
+
+
+def test_the_scenario_seed_still_changes_the_runs_seeds(tmp_path):
+    """``--seed`` fixes the initial states; ``--set seed=...`` (a sweep over it) must still change the
+    runs' fault realisations."""
+
+    def seeds(scenario_seed: int) -> list[int]:
+        settings = mc.StudySettings(methods=("ftc",), runs=2, seed=5, overrides=(f"seed={scenario_seed}",))
+        return [t.scenario["seed"] for t in mc.prepare_study(settings, tmp_path / f"s{scenario_seed}").tasks]
+
+    one, two = seeds(1), seeds(2)
+    assert len(set(one + two)) == 4 and seeds(1) == one
 
 
 def test_every_run_draws_its_own_link_failures(tmp_path):
