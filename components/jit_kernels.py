@@ -19,8 +19,11 @@ import numba as nb
 import numpy as np
 
 _TWO_POW_M34 = 2.0**-0.75
-_jit = nb.njit(cache=True, nogil=True)
-_inline = nb.njit(cache=True, nogil=True, inline="always")
+#: error_model "numpy": a division by zero gives inf/NaN as on the numpy reference path (the plant's health
+#: check then stops the run) instead of a per-division check that raises; measured, session 4: run_block
+#: over 15 s of paper-sim1 0.142 -> 0.118-0.121 s, FTC 0.107 -> 0.095 s, logs byte-identical
+_jit = nb.njit(cache=True, nogil=True, error_model="numpy")
+_inline = nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 
 
 # --- scalar pieces (sliding, avoidance) ----------------------------------------------------------------
