@@ -211,6 +211,8 @@ def _check_settings(s: StudySettings) -> None:
             raise ScenarioError("--set", o, "the methods of a study are chosen with --methods")
 
 
+#: where a study's default hold time comes from (``report.disturbance_hold``), as its tables say it
+DISTURBANCE_HOLD = "one period of the slowest disturbance sine"
 #: the entropy word that separates the runs' scenario seeds from other streams of the study seed
 RUN_SEED_STREAM = 101
 
@@ -696,7 +698,7 @@ def summarize(study: Study, records: list[dict[str, Any]], execution: Execution 
             "window_s": s.window,
             "attitude_threshold": s.attitude_threshold,
             "hold_s": {t.method: t.hold for t in study.tasks},
-            "hold_source": "--hold" if s.hold is not None else "one period of the slowest disturbance sine",
+            "hold_source": "--hold" if s.hold is not None else DISTURBANCE_HOLD,
             "thresholds_m": list(thresholds),
             "overrides": list(s.overrides),
             "logs": "runs/" if s.keep_logs else None,
@@ -728,7 +730,7 @@ def _hold_text(study: dict[str, Any]) -> str:
         which = f"{values[0]:.3g} s"
     else:
         which = ", ".join(f"{m} {h:.3g} s" for m, h in holds.items())
-    source = study.get("hold_source") or "one period of the slowest disturbance sine"
+    source = study.get("hold_source") or DISTURBANCE_HOLD
     return f", for at least the hold time ({which}: {source}; T_q likewise)"
 
 

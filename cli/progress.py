@@ -47,14 +47,16 @@ class ProgressBar:
                 self.stream.flush()
 
     def _stop_hint(self) -> None:
+        """No hint from now on (an update came, or the bar is closed)."""
+        with self._lock:
+            self._updated = True
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
 
     def update(self, done: int, total: int, note: str = "") -> None:
-        with self._lock:
-            self._updated = True
-        self._stop_hint()
+        if not self._updated:
+            self._stop_hint()
         frac = done / total if total else 1.0
         elapsed = time.perf_counter() - self.start
         filled = int(round(frac * self.width))
@@ -76,8 +78,6 @@ class ProgressBar:
         self.stream.flush()
 
     def close(self) -> None:
-        with self._lock:
-            self._updated = True
         self._stop_hint()
         if self.tty and self._drawn:
             self.stream.write("\n")

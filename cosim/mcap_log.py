@@ -72,6 +72,13 @@ def vehicle_layout(comp: Component, names: list[str]) -> tuple[cdr.CdrLayout, st
 STAGE_ROWS = 1024
 #: operations the writer thread may have pending before the caller waits (start_writer_thread)
 WRITER_QUEUE = 64
+#: uncompressed size at which the writer closes a chunk
+CHUNK_BYTES = 1024 * 1024
+#: zstd level of the log's chunks. Measured on the chunks of a 20 s paper-sim1 log (93 MB, one idle core,
+#: best of 3): level 1 2.98:1 at 644 MB/s, -3 2.74:1 at 1388 MB/s, -5 2.58:1 at 1456 MB/s. -3: the log
+#: ~9 % larger, compressing it half the CPU (what a Monte Carlo study on busy cores pays). Readers need
+#: nothing: the level is not part of the format.
+ZSTD_LEVEL = -3
 #: the interpreter's switch interval while the writer thread runs (Python's default is 5 ms). The main
 #: thread returning from a kernel waits for the GIL until the writer thread yields it, up to this long.
 #: Measured (30 s paper-sim1 runs, in-process, interleaved, best/median of 7): 5 ms 0.530/0.630 s,
@@ -103,13 +110,6 @@ class _SwitchInterval:
 
 
 _SWITCH_INTERVAL = _SwitchInterval()
-#: uncompressed size at which the writer closes a chunk
-CHUNK_BYTES = 1024 * 1024
-#: zstd level of the log's chunks. Measured on the chunks of a 20 s paper-sim1 log (93 MB, one idle core,
-#: best of 3): level 1 2.98:1 at 644 MB/s, -3 2.74:1 at 1388 MB/s, -5 2.58:1 at 1456 MB/s. -3: the log
-#: ~9 % larger, compressing it half the CPU (what a Monte Carlo study on busy cores pays). Readers need
-#: nothing: the level is not part of the format.
-ZSTD_LEVEL = -3
 
 
 class _StagedTopic:

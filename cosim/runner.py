@@ -112,15 +112,15 @@ class SafetyMonitor:
       ``M_p <= min_ij (d_ij - 2 r) / 2`` (between followers, minus the contact distance, halved).
     * Each step it computes ``moved >= max_j |p_j - ref_j|``, at N <= ``SUM_BOUND_MAX`` from the sum of all
       squared displacements (one subtraction and one dot product: ~1 us per call), above from the row norms.
-      The compiled loop (``jit_kernels._monitor_flag``) always takes the largest row norm, the tightest
-      form, and calls :meth:`check` only when that bound does not hold; then this looser sum does not
-      hold either. So the two paths may run different numbers of exact tests, never different outcomes.
       By the triangle inequality ``d_jk(now) >= d_jk(ref) - moved`` and ``d_ij(now) >= d_ij(ref) -
       2 moved``, so ``moved < M_o`` proves that no follower is in an obstacle body and ``moved < M_p``
       that no two followers touch: the plain test would not raise, and the step is done.
     * Otherwise the plain test of the part not proven safe runs on the current positions (raising exactly
       as before), which become the new ``ref`` with its margin recomputed; the other part's margin is
       carried over as ``M - moved``, still a lower bound at the new ``ref``.
+    * The compiled loop (``jit_kernels._monitor_flag``) always takes the largest row norm, the tightest
+      form, and calls :meth:`check` only when that bound does not hold; then the sum does not hold
+      either. So the two paths may run different numbers of exact tests, never different outcomes.
 
     Every bound is shrunk by ``MONITOR_SLACK`` (relative) and ``MONITOR_TINY`` (absolute), far more
     than the rounding of the squared distances, square roots and products involved (< 1e-14 relative),
