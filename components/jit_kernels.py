@@ -799,29 +799,24 @@ def _monitor_flag(mon_p, mon_ref, mon_margins, mon_slack, mon_tiny):
 
 
 @_inline
-def _scene_state(k, scene_every, scene_rows, n_scene, p, q, leader):
+def _scene_state(k, scene_every, n_scene, p, q, leader, scene_p, scene_q, scene_leader):
     """After step ``k``: at a scene update (``k + 1`` a multiple of ``scene_every``), the states the 3D
-    scene shows (positions, quaternions, leader position) as row ``n_scene`` of ``scene_rows``, so the
-    block runs on while Python writes the scene later. Returns the rows filled."""
+    scene shows (positions ``p``, quaternions ``q``, the leader position) as entry ``n_scene`` of the
+    ``scene_*`` buffers, so the block runs on while Python writes the scene later. Returns the entries
+    filled."""
     if (k + 1) % scene_every != 0:
         return n_scene
-    row = scene_rows[n_scene]
-    n = p.shape[0]
-    for j in range(n):
-        for c in range(3):
-            row[3 * j + c] = p[j, c]
-        for c in range(4):
-            row[3 * n + 4 * j + c] = q[j, c]
-    for c in range(3):
-        row[7 * n + c] = leader[c]
+    scene_p[n_scene] = p
+    scene_q[n_scene] = q
+    scene_leader[n_scene] = leader
     return n_scene + 1
 
 
 @_jit
 def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args, inner_branch,
-              plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_slack, mon_tiny, scene_every, scene_rows,
-              scene_q, scene_leader, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every,
-              end_label, blocks):  # fmt: skip
+              plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_slack, mon_tiny, scene_every, quat,
+              leader_p, scene_p, scene_q, scene_leader, stages, table_off, rows, counts, r_block, r_word, r_len,
+              r_ptr, g_ptr, every, end_label, blocks):  # fmt: skip
     """Steps ``k0, k0 + 1, ...`` (times ``t0 + k h``) of the AFTNTSC system until ``k_stop`` or a step
     that raises a flag.
 
@@ -829,12 +824,13 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
     ``c`` in ``copy_ptr[role] : copy_ptr[role + 1]`` (the master's copy plan, flattened views), then its
     kernel (``outer_step_force``, ``inner_step``, ``plant_step``, ``leader_outputs``). Then the log rows
     (:func:`_stage_rows`), the safety monitor's movement bound (``SafetyMonitor.check`` without its
-    exact part) and, every ``scene_every`` steps, the scene's states (:func:`_scene_state`; the caller
-    leaves room for every scene update before ``k_stop``).
+    exact part) and, every ``scene_every`` steps, the scene's states (:func:`_scene_state`: the plant's
+    ``mon_p`` and ``quat``, the leader's ``leader_p``; the caller leaves room for every scene update
+    before ``k_stop``).
 
     Returns ``(k, flags, substep, scenes)``: the next step to run, the flags of step ``k - 1`` (0 when
     ``k_stop`` was reached without one), with ``PLANT_FAILED`` the failing plant sub-step (then ``k``
-    is the failing step itself, which is not logged), and the scene rows filled.
+    is the failing step itself, which is not logged), and the scene entries filled.
     """
     n_scene = 0
     for k in range(k0, k_stop):
@@ -855,7 +851,7 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
         flags = _stage_rows(t, h, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every,
                             end_label, blocks)  # fmt: skip
         flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_slack, mon_tiny)
-        n_scene = _scene_state(k, scene_every, scene_rows, n_scene, mon_p, scene_q, scene_leader)
+        n_scene = _scene_state(k, scene_every, n_scene, mon_p, quat, leader_p, scene_p, scene_q, scene_leader)
         if flags:
             return k + 1, flags, -1, n_scene
     return k_stop, 0, -1, n_scene
@@ -864,8 +860,8 @@ def run_block(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args
 @_jit
 def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, outer_args, inner_args,
                         inner_branch, plant_args, leader_args, mon_p, mon_ref, mon_margins, mon_slack,
-                        mon_tiny, scene_every, scene_rows, scene_q, scene_leader, stages, table_off,
-                        rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every, end_label,
+                        mon_tiny, scene_every, quat, leader_p, scene_p, scene_q, scene_leader, stages,
+                        table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every, end_label,
                         blocks):  # fmt: skip
     """:func:`run_block` for the CCFC and FTC baselines: ``consensus_outer_step`` and
     ``tracking_inner_step`` (whose ``branch`` output stays 0) in place of the AFTNTSC kernels."""
@@ -887,7 +883,7 @@ def run_block_consensus(k0, k_stop, t0, h, order, copy_dst, copy_src, copy_ptr, 
         flags = _stage_rows(t, h, stages, table_off, rows, counts, r_block, r_word, r_len, r_ptr, g_ptr, every,
                             end_label, blocks)  # fmt: skip
         flags |= _monitor_flag(mon_p, mon_ref, mon_margins, mon_slack, mon_tiny)
-        n_scene = _scene_state(k, scene_every, scene_rows, n_scene, mon_p, scene_q, scene_leader)
+        n_scene = _scene_state(k, scene_every, n_scene, mon_p, quat, leader_p, scene_p, scene_q, scene_leader)
         if flags:
             return k + 1, flags, -1, n_scene
     return k_stop, 0, -1, n_scene

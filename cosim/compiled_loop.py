@@ -98,9 +98,10 @@ class CompiledLoop:
         self.staging = staging
         self.margins = np.zeros(2)
         po = self.plant.outputs
-        self.scene_q, self.scene_leader = po["quaternion"], lo["leader_position"]
+        # the live states a scene shows, and their copies at up to SCENE_ROWS scene updates of one call
+        self.scene_live = (po["quaternion"], lo["leader_position"])
         n = po["position"].shape[0]
-        self.scene_rows = np.zeros((SCENE_ROWS, 7 * n + 3))
+        self.scenes = (np.zeros((SCENE_ROWS, n, 3)), np.zeros((SCENE_ROWS, n, 4)), np.zeros((SCENE_ROWS, 3)))
 
     def run(
         self,
@@ -133,7 +134,7 @@ class CompiledLoop:
             k_new, flags, substep, scenes = self.block(
                 k, stop, t0, h, self.order, *self.copy, self.outer_args, self.inner_args, self.inner_branch,
                 self.plant_args, self.leader_args, p, monitor._ref, self.margins, MONITOR_SLACK, MONITOR_TINY,
-                scene_every, self.scene_rows, self.scene_q, self.scene_leader, *self.staging.args,
+                scene_every, *self.scene_live, *self.scenes, *self.staging.args,
             )  # fmt: skip
             first = (k // scene_every + 1) * scene_every  # the step of the block's first scene update
             if flags & plant_failed:
@@ -155,12 +156,9 @@ class CompiledLoop:
 
     def _log_scenes(self, first: int, every: int, start: int, end: int) -> None:
         """Write the block's scene updates ``start:end`` (update ``i`` is that of step ``first + i every``)."""
-        n = self.scene_q.shape[0]
+        positions, quaternions, leader = self.scenes
         for i in range(start, end):
-            row = self.scene_rows[i]
-            positions = row[: 3 * n].reshape(n, 3)
-            quaternions = row[3 * n : 7 * n].reshape(n, 4)
-            self.log.log_scene((first + i * every) * self.h, positions, quaternions, row[7 * n :])
+            self.log.log_scene((first + i * every) * self.h, positions[i], quaternions[i], leader[i])
 
     def _stepped_until(self, k: int, before_plant: bool = False) -> None:
         """The master's and the components' clocks as after steps ``< k``; ``before_plant``: and the
