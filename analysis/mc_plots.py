@@ -23,10 +23,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from quadfleet.analysis.logreader import LogFormatError
 from quadfleet.analysis.metrics import global_error
 from quadfleet.analysis.plots import _colors, _figure, _positive, envelope, save
 from quadfleet.analysis.runseries import RunSeries, load_run
+from quadfleet.runlog.reader import LogFormatError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from quadfleet.analysis.logreader import SIGNALS_INNER, SIGNALS_OUTER
 from quadfleet.analysis.metrics import (
     convergence_time,
     global_error,
@@ -32,6 +31,7 @@ from quadfleet.analysis.metrics import (
 )
 from quadfleet.analysis.report import disturbance_hold
 from quadfleet.analysis.runseries import RunSeries, load_run
+from quadfleet.runlog.reader import SIGNALS_INNER, SIGNALS_OUTER
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from quadfleet.analysis.logreader import (
+from quadfleet.analysis.metrics import formation_error_series, row_norm
+from quadfleet.runlog.reader import (
     EVENTS,
     SIGNALS_INNER,
     SIGNALS_LEADER,
@@ -25,8 +26,7 @@ from quadfleet.analysis.logreader import (
     Series,
     read_log,
 )
-from quadfleet.analysis.mcapscan import DECOMPRESS_THREADS
-from quadfleet.analysis.metrics import formation_error_series, row_norm
+from quadfleet.runlog.scanner import DECOMPRESS_THREADS
 
 #: fields every analysis needs, and the ones the report uses when the log has them
 REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {SIGNALS_PLANT: ("position",), SIGNALS_LEADER: ("leader_position",)}
@@ -169,7 +169,7 @@ def load_run(
     """Read a log and build its :class:`RunSeries`; ``extra`` asks for more fields per topic (plots);
     ``threads``: decompression threads (0: decompress in the calling thread).
 
-    Raises :class:`~quadfleet.analysis.logreader.LogFormatError` for a file that is not MCAP, lacks
+    Raises :class:`~quadfleet.runlog.reader.LogFormatError` for a file that is not MCAP, lacks
     the plant or leader signals or the scenario metadata, or whose offsets do not fit the fleet.
     """
     want: dict[str, set[str]] = {}

@@ -23,9 +23,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from helpers.log_compare import compare_topic
 
 from quadfleet.cosim.builder import build_system
-from quadfleet.cosim.log_compare import compare_topic
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.scenarios.loader import load_scenario
@@ -105,7 +105,8 @@ def cprofile(backend: str, seconds: float, overrides: list[str], top: int = 14) 
 
 
 def libcosim_check(seconds: float, overrides: list[str]) -> None:
-    from quadfleet.cosim import libcosim_run
+    from helpers import libcosim_run
+
     from quadfleet.cosim.ssp import scenario_fmus, write_ssp
 
     reason = libcosim_run.available()

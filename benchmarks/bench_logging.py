@@ -11,8 +11,8 @@ import timeit
 import numpy as np
 import orjson
 
-from quadfleet.cosim import cdr
-from quadfleet.cosim.mcap_log import _StagedTopic
+from quadfleet.runlog import cdr
+from quadfleet.runlog.recorder import _StagedTopic
 
 
 def main() -> None:

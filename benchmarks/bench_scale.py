@@ -38,7 +38,8 @@ import numpy as np
 from quadfleet.components import avoidance, formation, neighbours
 from quadfleet.cosim.builder import build_system
 from quadfleet.cosim.master import Master
-from quadfleet.cosim.runner import SafetyMonitor, run_scenario
+from quadfleet.cosim.runner import run_scenario
+from quadfleet.cosim.safety import SafetyMonitor
 from quadfleet.scenarios.generator import grid_scenario
 from quadfleet.scenarios.schema import adjacency_matrix, pinning_vector
 

@@ -83,8 +83,8 @@ def analyze(
     """
     import json
 
-    from quadfleet.analysis.logreader import LogFormatError
     from quadfleet.analysis.report import analyze_log, format_table
+    from quadfleet.runlog.reader import LogFormatError
 
     try:
         result = analyze_log(

@@ -35,8 +35,8 @@ def plot(logs: tuple[str, ...], outdir: str | None, mc_dir: str | None) -> None:
     and obstacle distances, formation and quaternion errors, adaptive gains and sliding variables
     (when logged). With --montecarlo DIR, the Monte Carlo figures of a study folder. Prints the paths
     written."""
-    from quadfleet.analysis.logreader import LogFormatError
     from quadfleet.analysis.plots import plot_logs
+    from quadfleet.runlog.reader import LogFormatError
 
     if not logs and mc_dir is None:
         raise click.UsageError("give LOG files or --montecarlo DIR")

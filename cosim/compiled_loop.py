@@ -117,7 +117,7 @@ class CompiledLoop:
         written after it returns, in the order of the master path: the updates before the block's last
         step, then that step's log tables and exact safety test, then its own update.
         """
-        from quadfleet.cosim.runner import MONITOR_SLACK, MONITOR_TINY
+        from quadfleet.cosim.safety import MONITOR_SLACK, MONITOR_TINY
 
         master, monitor, log = self.master, self.monitor, self.log
         full, check, plant_failed = self.flags

@@ -20,7 +20,10 @@ import sys
 
 import pytest
 
-from quadfleet.components import jit
+# test helpers (tests/helpers) and shared test modules import by name from this folder
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from quadfleet.components import jit  # noqa: E402
 
 _status = {"code": 0}
 

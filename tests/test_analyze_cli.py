@@ -9,10 +9,10 @@ import struct
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers.synthetic import Topic, demo_formation_log, fixed_time_time_to_go, write_log
 from mcap.writer import Writer
 
 from quadfleet.analysis.report import end_summary, round_significant
-from quadfleet.analysis.synthetic import Topic, demo_formation_log, fixed_time_time_to_go, write_log
 from quadfleet.cli.main import main
 
 REQUIRED_KEYS = {

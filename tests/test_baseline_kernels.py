@@ -14,6 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from test_golden import CASES, step_path
 
 from quadfleet.components.ccfc import InnerPd, OuterCcfc
 from quadfleet.components.ftc import InnerFtc, OuterFtc
@@ -21,7 +22,6 @@ from quadfleet.components.outer_common import DEFAULT_OBSTACLES, DEFAULT_OFFSETS
 from quadfleet.cosim.builder import build_system
 from quadfleet.cosim.master import Master
 from quadfleet.scenarios.loader import load_scenario
-from quadfleet.tests.test_golden import CASES, step_path
 
 pytest.importorskip("numba")
 

@@ -10,8 +10,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from quadfleet.cosim import cdr
-from quadfleet.cosim.mcap_writer import FastMcapWriter
+from quadfleet.runlog import cdr
+from quadfleet.runlog.writer import FastMcapWriter
 
 FIELDS = [
     ("t", "float64", ()),

@@ -195,7 +195,7 @@ def test_the_compiled_staging_of_the_master_path_writes_the_python_bytes(tmp_pat
 def test_multi_rate_runs_stage_in_python(tmp_path, monkeypatch):
     from quadfleet.cosim.builder import build_system
     from quadfleet.cosim.master import Master
-    from quadfleet.cosim.mcap_log import RunLog
+    from quadfleet.runlog.recorder import RunLog
 
     sc = load_scenario("paper-sim1", ["duration=0.01", "timing.rates.outer=2"])
     system = build_system(sc)
@@ -210,7 +210,7 @@ def test_the_log_writer_thread_changes_no_byte(tmp_path, monkeypatch):
     sc = load_scenario("paper-sim1", ["duration=2.5"])
     import sys
 
-    from quadfleet.cosim import mcap_log
+    from quadfleet.runlog import recorder as mcap_log
 
     seen = []
     scene = mcap_log.RunLog.log_scene
@@ -232,7 +232,7 @@ def test_overlapping_writer_threads_restore_the_switch_interval_once():
     restores it, whatever the order (each saving its own start value would leave it lowered)."""
     import sys
 
-    from quadfleet.cosim.mcap_log import WRITER_SWITCH_INTERVAL, _SwitchInterval
+    from quadfleet.runlog.recorder import WRITER_SWITCH_INTERVAL, _SwitchInterval
 
     before = sys.getswitchinterval()
     shared = _SwitchInterval()
@@ -248,7 +248,7 @@ def test_a_failure_on_the_writer_thread_reaches_the_run(tmp_path, monkeypatch):
     """A write that fails on the thread (here: the second block of staged messages) stops the run with it."""
     import sys
 
-    from quadfleet.cosim import mcap_log
+    from quadfleet.runlog import recorder as mcap_log
 
     monkeypatch.setenv("QUADFLEET_STEP_LOOP", "compiled")
     calls = {"n": 0}

@@ -7,10 +7,10 @@ import hashlib
 import numpy as np
 import pytest
 
-from quadfleet.analysis.logreader import read_log
 from quadfleet.cosim.builder import build_system
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
+from quadfleet.runlog.reader import read_log
 from quadfleet.scenarios.loader import load_scenario
 
 

@@ -15,13 +15,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers.log_compare import compare_topic, signal_messages, topics
 
 from quadfleet.cli.main import main
 from quadfleet.components import jit
 from quadfleet.components.outer_aftntsc import OuterAftntsc
 from quadfleet.cosim.builder import backend_of, build_system, resolved_scenario
 from quadfleet.cosim.fmu_component import FmuComponent
-from quadfleet.cosim.log_compare import compare_topic, signal_messages, topics
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
 from quadfleet.fmus.build import build_fmu

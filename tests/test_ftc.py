@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from test_ccfc import EP2, EV2, LEAD2, P2, P_INITIAL, V2, fly, leader, spin, started, two_followers
 
 from quadfleet.components import formation
 from quadfleet.components.ftc import InnerFtc, OuterFtc, sig
 from quadfleet.errors import ScenarioError
-from quadfleet.tests.test_ccfc import EP2, EV2, LEAD2, P2, P_INITIAL, V2, fly, leader, spin, started, two_followers
 
 BETA, GAMMA, K = 2.0, 5.0 / 3.0, 5.0
 ONE = {

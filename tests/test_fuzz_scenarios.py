@@ -35,9 +35,9 @@ from click.testing import CliRunner  # noqa: E402
 from hypothesis import HealthCheck, assume, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from quadfleet.analysis.logreader import read_log  # noqa: E402
 from quadfleet.cli.main import main  # noqa: E402
 from quadfleet.errors import ScenarioError  # noqa: E402
+from quadfleet.runlog.reader import read_log  # noqa: E402
 from quadfleet.scenarios.loader import dumps, load_scenario  # noqa: E402
 
 BASE_TEXT = resources.files("quadfleet.scenarios").joinpath("paper-sim1.toml").read_text()

@@ -45,11 +45,11 @@ import pytest
 import quadfleet.components
 from quadfleet.components import avoidance, jit
 from quadfleet.components.ccfc import OuterCcfc
-from quadfleet.cosim import mcap_log
 from quadfleet.cosim.builder import build_system, internals
 from quadfleet.cosim.master import Master
-from quadfleet.cosim.mcap_log import RunLog
 from quadfleet.errors import ScenarioError
+from quadfleet.runlog import foxglove
+from quadfleet.runlog.recorder import RunLog
 from quadfleet.scenarios.loader import load_scenario
 
 DATA = Path(__file__).parent / "data"
@@ -424,19 +424,19 @@ def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quate
     for k, ob in enumerate(log._obstacles, start=1):
         c = ob["center"]
         spheres = [
-            mcap_log._sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
-            mcap_log._sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
-            mcap_log._sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
+            foxglove.sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
+            foxglove.sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
+            foxglove.sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
         ]
-        entities.append(mcap_log._entity(t, f"obstacle{k}", spheres=spheres))
-    entities.append(mcap_log._entity(t, "leader", spheres=[mcap_log._sphere(leader, 0.4, (1.0, 1.0, 1.0, 0.9))]))
+        entities.append(foxglove.entity(t, f"obstacle{k}", spheres=spheres))
+    entities.append(foxglove.entity(t, "leader", spheres=[foxglove.sphere(leader, 0.4, (1.0, 1.0, 1.0, 0.9))]))
     for j in range(len(positions)):
-        r, g, b = mcap_log.PALETTE[j % len(mcap_log.PALETTE)]
-        trails[j] = (trails[j] + [mcap_log._xyz(positions[j])])[-log._trail_length :]
+        r, g, b = foxglove.PALETTE[j % len(foxglove.PALETTE)]
+        trails[j] = (trails[j] + [foxglove.xyz(positions[j])])[-log._trail_length :]
         text = {
             "pose": {
-                "position": mcap_log._xyz(positions[j] + np.array([0, 0, -0.5])),
-                "orientation": mcap_log.IDENTITY_POSE["orientation"],
+                "position": foxglove.xyz(positions[j] + np.array([0, 0, -0.5])),
+                "orientation": foxglove.IDENTITY_POSE["orientation"],
             },
             "billboard": True,
             "font_size": 14.0,
@@ -446,7 +446,7 @@ def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quate
         }
         line = {
             "type": 0,
-            "pose": mcap_log.IDENTITY_POSE,
+            "pose": foxglove.IDENTITY_POSE,
             "thickness": 2.0,
             "scale_invariant": True,
             "points": list(trails[j]),
@@ -454,14 +454,14 @@ def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quate
             "colors": [],
             "indices": [],
         }
-        sphere = mcap_log._sphere(positions[j], log._vehicle_diameter, (r, g, b, 1.0))
-        entities.append(mcap_log._entity(t, f"quad{j + 1}", spheres=[sphere], texts=[text], lines=[line]))
+        sphere = foxglove.sphere(positions[j], log._vehicle_diameter, (r, g, b, 1.0))
+        entities.append(foxglove.entity(t, f"quad{j + 1}", spheres=[sphere], texts=[text], lines=[line]))
         q = quaternions[j]
         tf = {
-            "timestamp": mcap_log._stamp(t),
+            "timestamp": foxglove.stamp(t),
             "parent_frame_id": "world",
             "child_frame_id": f"quad{j + 1}",
-            "translation": mcap_log._xyz(positions[j]),
+            "translation": foxglove.xyz(positions[j]),
             "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
         }
         tfs.append(orjson.dumps(tf))

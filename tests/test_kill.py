@@ -23,7 +23,7 @@ import pytest
 from click.testing import CliRunner
 
 from quadfleet.cli.main import main
-from quadfleet.cosim.mcap_log import STAGE_ROWS
+from quadfleet.runlog.recorder import STAGE_ROWS
 
 pytestmark = pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX SIGKILL")
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import libcosim_run
 
-from quadfleet.cosim import libcosim_run
 from quadfleet.cosim.builder import build_system, fmu_export_name, fmu_path
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.ssp import scenario_fmus, write_ssp

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from quadfleet.analysis.logreader import read_log
 from quadfleet.cli.main import main
 from quadfleet.components import jit
 from quadfleet.components.ccfc import OuterCcfc
@@ -25,6 +24,7 @@ from quadfleet.components.outer_aftntsc import OuterAftntsc, attraction_apf
 from quadfleet.components.outer_common import LinkHold, ring_adjacency
 from quadfleet.cosim.builder import build_system, resolved_scenario
 from quadfleet.errors import ScenarioError
+from quadfleet.runlog.reader import read_log
 from quadfleet.scenarios.loader import load_scenario
 
 H = 0.001

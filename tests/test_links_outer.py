@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from quadfleet.analysis.logreader import read_log
 from quadfleet.cli.main import main
 from quadfleet.components import jit
 from quadfleet.components.ccfc import OuterCcfc
@@ -23,6 +22,7 @@ from quadfleet.components.ftc import OuterFtc
 from quadfleet.components.links import LinkNetwork
 from quadfleet.components.outer_aftntsc import OuterAftntsc
 from quadfleet.components.outer_common import ring_adjacency
+from quadfleet.runlog.reader import read_log
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -7,13 +7,13 @@ import json
 import numpy as np
 import orjson
 import pytest
+from helpers.synthetic import Topic, write_log
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from quadfleet.analysis.logreader import LogFormatError, read_log
-from quadfleet.analysis.mcapscan import index_spans
 from quadfleet.analysis.runseries import align
-from quadfleet.analysis.synthetic import Topic, write_log
+from quadfleet.runlog.reader import LogFormatError, read_log
+from quadfleet.runlog.scanner import index_spans
 
 SCENARIO = {"name": "reader-test", "method": "ftc", "duration": 1.0, "formation": {"offsets": [[0.0, 0.0, 0.0]]}}
 

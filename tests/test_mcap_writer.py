@@ -8,7 +8,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from quadfleet.cosim.mcap_writer import FastMcapWriter
+from quadfleet.runlog.writer import FastMcapWriter
 
 
 def _write(chunk_size: int) -> bytes:

@@ -16,11 +16,11 @@ import pytest
 from click.testing import CliRunner
 
 from quadfleet.analysis import montecarlo as mc
-from quadfleet.analysis.logreader import read_log
 from quadfleet.analysis.metrics import population_statistics
 from quadfleet.analysis.report import analyze_log
 from quadfleet.analysis.runseries import load_run
 from quadfleet.cli.main import main
+from quadfleet.runlog.reader import read_log
 
 #: 1 s studies: no hold time (the default, one 2π s period of the disturbance, is longer than the window)
 SHORT = ("--runs", "3", "--methods", "aftntsc,ccfc", "--set", "duration=1", "--window", "1", "--threshold", "10",
@@ -415,7 +415,7 @@ def test_tiny_sweep(tmp_path):
     # the same initial states at every level; the links model only at the faulty level
     s1, s2 = (json.loads((out / f"level-0{k}" / "samples.json").read_text()) for k in (1, 2))
     assert s1 == s2
-    from quadfleet.analysis.logreader import read_log
+    from quadfleet.runlog.reader import read_log
 
     topics = [set(read_log(out / f"level-0{k}" / "runs" / "ccfc-001.mcap", {}).topics) for k in (1, 2)]
     assert "/signals/links" not in topics[0] and "/signals/links" in topics[1]

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers.synthetic import Topic, demo_formation_log, write_log
 
 from quadfleet.analysis.plots import COMPARISON_FIGURES, RUN_FIGURES, envelope, run_labels
 from quadfleet.analysis.runseries import load_run
-from quadfleet.analysis.synthetic import Topic, demo_formation_log, write_log
 from quadfleet.cli.main import main
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from quadfleet.components import neighbours
-from quadfleet.cosim import runner
-from quadfleet.cosim.runner import SafetyMonitor, run_scenario
+from quadfleet.cosim import runner, safety
+from quadfleet.cosim.runner import run_scenario
+from quadfleet.cosim.safety import SafetyMonitor
 from quadfleet.errors import DivergenceError
 from quadfleet.scenarios.loader import load_scenario
 
@@ -179,8 +180,8 @@ def test_grazing_approaches_at_the_edge_of_the_rounding_slack():
 def test_grazing_cases_reject_the_bound_without_its_slack(monkeypatch):
     # the same cases with the bound taken at face value (no slack): some crashes one ulp inside are missed
     # or some touches reported, so the cases above are sharp enough to test the slack
-    monkeypatch.setattr(runner, "MONITOR_SLACK", 0.0)
-    monkeypatch.setattr(runner, "MONITOR_TINY", 0.0)
+    monkeypatch.setattr(safety, "MONITOR_SLACK", 0.0)
+    monkeypatch.setattr(safety, "MONITOR_TINY", 0.0)
     assert grazing_mismatches(1, 3000) > 0
 
 

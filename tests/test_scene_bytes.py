@@ -18,8 +18,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from quadfleet.cosim import mcap_log
-from quadfleet.cosim.mcap_log import RunLog
+from quadfleet.runlog import foxglove
+from quadfleet.runlog.recorder import RunLog
 
 # --- the oracle: the plain construction (the code before the templates) -------------------------------------
 IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
@@ -102,8 +102,8 @@ class OracleLog(RunLog):
     """``RunLog`` with the plain scene construction (dicts built per call, ``orjson.dumps`` of the whole)."""
 
     def setup_scene(self, obstacles: list[dict], n_vehicles: int, trail_length: int, vehicle_radius: float) -> None:
-        self._scene_ch = self._channel("/scene", mcap_log.SCENE_UPDATE_SCHEMA)
-        self._tf_ch = self._channel("/tf", mcap_log.FRAME_TRANSFORM_SCHEMA)
+        self._scene_ch = self._channel("/scene", foxglove.SCENE_UPDATE_SCHEMA)
+        self._tf_ch = self._channel("/tf", foxglove.FRAME_TRANSFORM_SCHEMA)
         self._obstacles = obstacles
         self._trails = [deque(maxlen=max(trail_length, 1)) for _ in range(n_vehicles)]
         self._trail_length = trail_length
@@ -322,6 +322,6 @@ def test_scene_bytes_any_floats(tmp_path, values: list[list[float]], trail_lengt
 
 def test_template_counts_its_holes() -> None:
     """A template with another number of holes than declared is refused (a hole inside a constant string)."""
-    assert mcap_log._template({"a": [mcap_log._HOLE], "b": "5%"}, 1) % (b"1,2",) == b'{"a":[1,2],"b":"5%"}'
+    assert foxglove.template({"a": [foxglove.HOLE], "b": "5%"}, 1) % (b"1,2",) == b'{"a":[1,2],"b":"5%"}'
     with pytest.raises(ValueError, match="holes"):
-        mcap_log._template({"a": mcap_log._HOLE}, 2)
+        foxglove.template({"a": foxglove.HOLE}, 2)

@@ -61,11 +61,11 @@ def write_log(
     ``status`` and ``reason`` go into the final ``run`` metadata (t_end = the last sample time). A log
     whose writer never finished is made by cutting such a file (the ``run`` record is near its end).
     """
-    from quadfleet.cosim.mcap_log import RunLog
+    from quadfleet.runlog.recorder import RunLog
     from quadfleet.scenarios.loader import dumps
 
     toml = scenario if isinstance(scenario, str) else dumps(dict(scenario))
-    log = RunLog(path, toml, {"quadfleet": __version__, "writer": "quadfleet.analysis.synthetic"})
+    log = RunLog(path, toml, {"quadfleet": __version__, "writer": "helpers.synthetic"})
     comps = {}
     for name, topic in topics.items():
         t = np.asarray(topic.t, dtype=float)
@@ -203,7 +203,7 @@ def demo_formation_log(
     }
     scenario = {
         "name": "synthetic-demo",
-        "description": "closed-form synthetic run (quadfleet.analysis.synthetic.demo_formation_log)",
+        "description": "closed-form synthetic run (helpers.synthetic.demo_formation_log)",
         "method": "aftntsc",
         "actuation": "force",
         "duration": float(t[-1]),

@@ -25,14 +25,10 @@ import numpy as np
 import orjson
 
 from quadfleet.components.interface import Component, Variable
-from quadfleet.cosim import cdr
-from quadfleet.cosim.mcap_writer import FastMcapWriter
+from quadfleet.runlog import cdr, foxglove
+from quadfleet.runlog.writer import FastMcapWriter
 
 NUMPY = orjson.OPT_SERIALIZE_NUMPY
-
-
-def _ns(t: float) -> int:
-    return int(round(t * 1e9))
 
 
 def _comment(v: Variable) -> str:
@@ -200,309 +196,13 @@ class _StagedTopic:
 def write_block(writer: FastMcapWriter, channel: int, stage: np.ndarray, m: int, sequence: int) -> None:
     """Write the first ``m`` rows of a staging table as one block; log times are the ``t`` fields in whole ns.
 
-    ``np.rint`` rounds half to even exactly as ``round`` does, so the times are ``_ns(t)``.
+    ``np.rint`` rounds half to even exactly as ``round`` does, so the times are ``foxglove.log_time_ns(t)``.
     """
     if not m:
         return
     times = np.rint(stage[:m, 0] * 1e9).astype(np.int64)
     payloads = stage[:m].view(np.uint8)  # the words' bytes, after the CDR header
     writer.add_message_block(channel, times, payloads, sequence, prefix=cdr.ENCAPSULATION)
-
-
-EVENT_SCHEMA = {
-    "title": "quadfleet.Event",
-    "description": "Run status changes",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "simulation time [s]"},
-        "kind": {"type": "string", "description": "started | finished | diverged | component_error | interrupted"},
-        "message": {"type": "string"},
-    },
-    "required": ["t", "kind", "message"],
-}
-
-_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
-_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
-_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}, "required": list("rgba")}
-_TIME = {
-    "type": "object",
-    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
-    "required": ["sec", "nsec"],
-}
-_POSE = {
-    "type": "object",
-    "properties": {"position": _VEC3, "orientation": _QUAT},
-    "required": ["position", "orientation"],
-}
-
-FRAME_TRANSFORM_SCHEMA = {
-    "title": "foxglove.FrameTransform",
-    "description": "A transform between two reference frames in 3D space",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "parent_frame_id": {"type": "string"},
-        "child_frame_id": {"type": "string"},
-        "translation": _VEC3,
-        "rotation": _QUAT,
-    },
-    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
-}
-
-_SPHERE = {
-    "type": "object",
-    "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
-    "required": ["pose", "size", "color"],
-}
-_LINE = {
-    "type": "object",
-    "properties": {
-        "type": {"type": "integer", "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"},
-        "pose": _POSE,
-        "thickness": {"type": "number"},
-        "scale_invariant": {"type": "boolean"},
-        "points": {"type": "array", "items": _VEC3},
-        "color": _COLOR,
-        "colors": {"type": "array", "items": _COLOR},
-        "indices": {"type": "array", "items": {"type": "integer"}},
-    },
-    "required": ["type", "pose", "thickness", "scale_invariant", "points", "color", "colors", "indices"],
-}
-_TEXT = {
-    "type": "object",
-    "properties": {
-        "pose": _POSE,
-        "billboard": {"type": "boolean"},
-        "font_size": {"type": "number"},
-        "scale_invariant": {"type": "boolean"},
-        "color": _COLOR,
-        "text": {"type": "string"},
-    },
-    "required": ["pose", "billboard", "font_size", "scale_invariant", "color", "text"],
-}
-_ENTITY = {
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "frame_id": {"type": "string"},
-        "id": {"type": "string"},
-        "lifetime": _TIME,
-        "frame_locked": {"type": "boolean"},
-        "metadata": {"type": "array", "items": {"type": "object"}},
-        "arrows": {"type": "array", "items": {"type": "object"}},
-        "cubes": {"type": "array", "items": {"type": "object"}},
-        "spheres": {"type": "array", "items": _SPHERE},
-        "cylinders": {"type": "array", "items": {"type": "object"}},
-        "lines": {"type": "array", "items": _LINE},
-        "triangles": {"type": "array", "items": {"type": "object"}},
-        "texts": {"type": "array", "items": _TEXT},
-        "models": {"type": "array", "items": {"type": "object"}},
-    },
-    "required": [
-        "timestamp",
-        "frame_id",
-        "id",
-        "lifetime",
-        "frame_locked",
-        "metadata",
-        "arrows",
-        "cubes",
-        "spheres",
-        "cylinders",
-        "lines",
-        "triangles",
-        "texts",
-        "models",
-    ],
-}
-SCENE_UPDATE_SCHEMA = {
-    "title": "foxglove.SceneUpdate",
-    "description": "An update to the entities displayed in a 3D scene",
-    "type": "object",
-    "properties": {
-        "deletions": {"type": "array", "items": {"type": "object"}},
-        "entities": {"type": "array", "items": _ENTITY},
-    },
-    "required": ["deletions", "entities"],
-}
-
-IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
-ZERO_TIME = {"sec": 0, "nsec": 0}
-PALETTE = [
-    (0.12, 0.47, 0.71),
-    (1.0, 0.5, 0.05),
-    (0.17, 0.63, 0.17),
-    (0.84, 0.15, 0.16),
-    (0.58, 0.4, 0.74),
-    (0.55, 0.34, 0.29),
-    (0.89, 0.47, 0.76),
-    (0.5, 0.5, 0.5),
-    (0.74, 0.74, 0.13),
-    (0.09, 0.75, 0.81),
-]
-
-
-#: stands for a value in a scene message template (:func:`_template`); appears in no constant part
-_HOLE = "@quadfleet-scene-hole@"
-
-
-def _stamp(t: float) -> dict:
-    """A foxglove ``Time`` of simulation time ``t`` (whole nanoseconds, as the log times)."""
-    ns = _ns(t)
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def _entity(t: float, eid: str, frame: str = "world", **prims: list) -> dict:
-    """A foxglove ``SceneEntity`` of time ``t`` holding ``prims`` (e.g. ``spheres=[...]``), the other lists empty."""
-    return _entity_at(_stamp(t), eid, frame, **prims)
-
-
-def _entity_at(stamp: dict | str, eid: str, frame: str = "world", **prims: list) -> dict:
-    """:func:`_entity` with the time stamp given (a ``_stamp`` dict, or ``_HOLE`` in a template)."""
-    ent = {
-        "timestamp": stamp,
-        "frame_id": frame,
-        "id": eid,
-        "lifetime": ZERO_TIME,
-        "frame_locked": frame != "world",
-        "metadata": [],
-        "arrows": [],
-        "cubes": [],
-        "spheres": [],
-        "cylinders": [],
-        "lines": [],
-        "triangles": [],
-        "texts": [],
-        "models": [],
-    }
-    ent.update(prims)
-    return ent
-
-
-def _xyz(p) -> dict:
-    """A foxglove ``Vector3`` of the first three items of ``p`` as Python floats (orjson takes no numpy scalars)."""
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
-
-
-def _sphere(center, diameter: float, rgba) -> dict:
-    """A foxglove ``SpherePrimitive`` at ``center`` (any 3-sequence), axis-aligned."""
-    return _sphere_at(_xyz(center), diameter, rgba)
-
-
-def _sphere_at(position: dict | str, diameter: float, rgba) -> dict:
-    """:func:`_sphere` with the position given (an ``_xyz`` dict, or ``_HOLE`` in a template)."""
-    r, g, b, a = rgba
-    return {
-        "pose": {"position": position, "orientation": IDENTITY_POSE["orientation"]},
-        "size": {"x": diameter, "y": diameter, "z": diameter},
-        "color": {"r": r, "g": g, "b": b, "a": a},
-    }
-
-
-def _template(obj: dict, holes: int) -> bytes:
-    """``orjson.dumps(obj)`` as a bytes ``%``-format: each ``_HOLE`` value becomes ``%b``.
-
-    ``_template(obj, n) % (b1, ..., bn)``, ``bk`` the orjson bytes of a value ``vk``, equals
-    ``orjson.dumps`` of ``obj`` with ``v1, ..., vn`` in place of the holes (in order of appearance in the
-    output). Why: orjson writes compact JSON (no whitespace, keys in insertion order), and a container's
-    bytes are its members' bytes joined by constant punctuation, so a member's bytes do not depend on
-    its neighbours and can be replaced by those of another value. A hole as the only item of a list,
-    ``[_HOLE]``, becomes ``[%b]``: filled with ``b",".join`` of the items' bytes, that is the list of
-    those items (``[]`` for none). A ``%`` of the constant text is escaped as ``%%``. This is how the scene
-    messages are built cheaply: the constant parts are serialised once, each number once per call.
-    """
-    hole = orjson.dumps(_HOLE)
-    data = orjson.dumps(obj).replace(b"%", b"%%")
-    if data.count(hole) != holes:
-        raise ValueError(f"template has {data.count(hole)} holes, expected {holes}")
-    return data.replace(hole, b"%b")
-
-
-def _quad_templates(j: int, diameter: float, trail: bool) -> tuple[bytes, bytes]:
-    """The ``/scene`` entity and ``/tf`` message templates (:func:`_template`) of follower ``j`` (0-based).
-
-    Entity holes: time stamp, sphere centre, the trail's points (only if ``trail``), label position;
-    ``/tf`` holes: time stamp, translation, rotation. The label floats 0.5 below the sphere; the trail is
-    a LINE_STRIP of the last positions.
-    """
-    r, g, b = PALETTE[j % len(PALETTE)]
-    prims: dict[str, list] = {
-        "spheres": [_sphere_at(_HOLE, diameter, (r, g, b, 1.0))],
-        "texts": [
-            {
-                "pose": {"position": _HOLE, "orientation": IDENTITY_POSE["orientation"]},
-                "billboard": True,
-                "font_size": 14.0,
-                "scale_invariant": True,
-                "color": {"r": r, "g": g, "b": b, "a": 1.0},
-                "text": f"{j + 1}",
-            }
-        ],
-    }
-    if trail:
-        prims["lines"] = [
-            {
-                "type": 0,
-                "pose": IDENTITY_POSE,
-                "thickness": 2.0,
-                "scale_invariant": True,
-                "points": [_HOLE],
-                "color": {"r": r, "g": g, "b": b, "a": 0.8},
-                "colors": [],
-                "indices": [],
-            }
-        ]
-    entity = _template(_entity_at(_HOLE, f"quad{j + 1}", **prims), 4 if trail else 3)
-    tf = {
-        "timestamp": _HOLE,
-        "parent_frame_id": "world",
-        "child_frame_id": f"quad{j + 1}",
-        "translation": _HOLE,
-        "rotation": _HOLE,
-    }
-    return entity, _template(tf, 3)
-
-
-def _obstacles_leader_template(obstacles: list[dict]) -> bytes:
-    """The obstacle entities and the leader entity, comma-joined, as one :func:`_template`.
-
-    Holes: one time stamp per obstacle, then the leader's stamp and centre. An obstacle is three
-    concentric spheres: its body, the inner and the outer avoidance radius.
-    """
-    entities = []
-    for k, ob in enumerate(obstacles, start=1):
-        c = ob["center"]
-        spheres = [
-            _sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
-            _sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
-            _sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
-        ]
-        entities.append(_template(_entity_at(_HOLE, f"obstacle{k}", spheres=spheres), 1))
-    leader = _entity_at(_HOLE, "leader", spheres=[_sphere_at(_HOLE, 0.4, (1.0, 1.0, 1.0, 0.9))])
-    entities.append(_template(leader, 2))
-    return b",".join(entities)
-
-
-def _links_template() -> bytes:
-    """The ``links`` entity (the active communication graph, a LINE_LIST) as a :func:`_template`.
-
-    Holes: time stamp, the points (two per segment).
-    """
-    line = {
-        "type": 2,
-        "pose": IDENTITY_POSE,
-        "thickness": 1.5,
-        "scale_invariant": True,
-        "points": [_HOLE],
-        "color": {"r": 0.6, "g": 0.9, "b": 1.0, "a": 0.7},
-        "colors": [],
-        "indices": [],
-    }
-    return _template(_entity_at(_HOLE, "links", lines=[line]), 2)
-
-
-#: the ``/scene`` message around its entities
-_SCENE_TEMPLATE = _template({"deletions": [], "entities": [_HOLE]}, 1)
 
 
 def replace_with_new_file(path: Path) -> None:
@@ -549,7 +249,7 @@ class RunLog:
         #: the compiled staging (cosim.staging) holding the topics' row counts while attached
         self.compiled_staging = None
         self._seq = 0
-        self._event_ch = self._channel("/events", EVENT_SCHEMA)
+        self._event_ch = self._channel("/events", foxglove.EVENT_SCHEMA)
         self._scene_ch: int | None = None
         self._tf_ch: int | None = None
         self.finished = False
@@ -574,7 +274,7 @@ class RunLog:
         return ch
 
     def _write(self, ch: int, t: float, data: bytes) -> None:
-        ns = _ns(t)
+        ns = foxglove.log_time_ns(t)
         self.writer.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=data, sequence=self._seq)
         self._seq += 1
 
@@ -730,8 +430,8 @@ class RunLog:
     # --- Foxglove 3D scene ----------------------------------------------------------------------------
     def setup_scene(self, obstacles: list[dict], n_vehicles: int, trail_length: int, vehicle_radius: float) -> None:
         """Register ``/scene`` and ``/tf`` for ``n_vehicles`` followers (templates built on the first update)."""
-        self._scene_ch = self._channel("/scene", SCENE_UPDATE_SCHEMA)
-        self._tf_ch = self._channel("/tf", FRAME_TRANSFORM_SCHEMA)
+        self._scene_ch = self._channel("/scene", foxglove.SCENE_UPDATE_SCHEMA)
+        self._tf_ch = self._channel("/tf", foxglove.FRAME_TRANSFORM_SCHEMA)
         self._obstacles = obstacles
         # each follower's last positions, as their orjson bytes (serialised once, when they join the trail)
         self._trails: list[deque[bytes]] = [deque(maxlen=max(trail_length, 1)) for _ in range(n_vehicles)]
@@ -753,10 +453,11 @@ class RunLog:
         pinning * leader_link_active)``, (N, N) and (N,); its edges (and the leader links) are drawn as
         one LINE_LIST entity ``links`` (docs/faults.md). Without it the scene is unchanged, byte for byte.
 
-        The messages are filled-in templates (:func:`_template`): the constant parts are serialised
+        The messages are filled-in templates (:func:`foxglove.template`): the constant parts are serialised
         once, each number once per call, and a trail point once when it joins the trail. The bytes are
-        those of ``orjson.dumps`` of every entity built from scratch with :func:`_entity` /
-        :func:`_sphere` / :func:`_xyz` (tests/test_scene_bytes.py keeps that construction as the oracle).
+        those of ``orjson.dumps`` of every entity built from scratch with :func:`foxglove.entity` /
+        :func:`foxglove.sphere` / :func:`foxglove.xyz` (tests/test_scene_bytes.py keeps that construction as
+        the oracle).
         """
         assert self._scene_ch is not None and self._tf_ch is not None
         if self._ops is not None:  # the writer thread builds it from copies of the states
@@ -769,17 +470,17 @@ class RunLog:
     def _scene_now(self, t: float, positions: np.ndarray, quaternions: np.ndarray, leader: np.ndarray, links) -> None:
         head, quads, links_template = self._scene_parts()
         dumps = orjson.dumps
-        stamp = dumps(_stamp(t))
-        leader_at = dumps(_xyz(leader))
+        stamp = dumps(foxglove.stamp(t))
+        leader_at = dumps(foxglove.xyz(leader))
         entities = [head % ((stamp,) * len(self._obstacles) + (stamp, leader_at))]
         trail = self._trail_length > 1
-        # float64 rows tolist() to Python floats, so _xyz(p) is the point itself
+        # float64 rows tolist() to Python floats, so foxglove.xyz(p) is the point itself
         point_is_centre = positions.dtype == np.float64
         centres = []
         for j, (p, q) in enumerate(zip(positions.tolist(), quaternions.tolist())):
             point = dumps({"x": p[0], "y": p[1], "z": p[2]})
             self._trails[j].append(point)
-            centre = point if point_is_centre else dumps(_xyz(p))
+            centre = point if point_is_centre else dumps(foxglove.xyz(p))
             centres.append(centre)
             # p + [0, 0, -0.5] as numpy adds it (0.0 + -0.0 is 0.0)
             label = dumps({"x": p[0] + 0.0, "y": p[1] + 0.0, "z": p[2] + -0.5})
@@ -790,8 +491,8 @@ class RunLog:
             rotation = dumps({"x": q[0], "y": q[1], "z": q[2], "w": q[3]})
             self._write(self._tf_ch, t, tf % (stamp, point, rotation))
         if links is not None:
-            entities.append(links_template % (stamp, _link_points(centres, leader_at, *links)))
-        self._write(self._scene_ch, t, _SCENE_TEMPLATE % b",".join(entities))
+            entities.append(links_template % (stamp, foxglove.link_points(centres, leader_at, *links)))
+        self._write(self._scene_ch, t, foxglove.SCENE_TEMPLATE % b",".join(entities))
 
     def _scene_parts(self) -> tuple[bytes, list[tuple[bytes, bytes]], bytes]:
         """The scene's templates: obstacles and leader, each follower's entity and ``/tf``, the links.
@@ -800,8 +501,9 @@ class RunLog:
         """
         if self._scene_templates is None:
             trail = self._trail_length > 1
-            quads = [_quad_templates(j, self._vehicle_diameter, trail) for j in range(len(self._trails))]
-            self._scene_templates = (_obstacles_leader_template(self._obstacles), quads, _links_template())
+            quads = [foxglove.quad_templates(j, self._vehicle_diameter, trail) for j in range(len(self._trails))]
+            head = foxglove.obstacles_leader_template(self._obstacles)
+            self._scene_templates = (head, quads, foxglove.links_template())
         return self._scene_templates
 
     # --- closing ------------------------------------------------------------------------------------
@@ -847,20 +549,3 @@ class RunLog:
         if self._op_error is not None and not self._op_error_raised:
             self._op_error_raised = True
             raise self._op_error
-
-
-def _link_points(centres: list[bytes], leader_at: bytes, active: np.ndarray, leader_active: np.ndarray) -> bytes:
-    """The points of the active communication graph's LINE_LIST (type 2), comma-joined orjson bytes.
-
-    One segment per active undirected edge (i < j, either direction active), then one per active leader
-    link (leader to follower); ``centres`` and ``leader_at`` are the orjson bytes of the followers' and
-    the leader's positions as :func:`_xyz` gives them.
-    """
-    up = np.asarray(active) > 0.0
-    rows, cols = np.nonzero(np.triu(up | up.T, 1))
-    points: list[bytes] = []
-    for i, j in zip(rows.tolist(), cols.tolist()):
-        points += (centres[i], centres[j])
-    for j in np.flatnonzero(np.asarray(leader_active) > 0.0).tolist():
-        points += (leader_at, centres[j])
-    return b",".join(points)

@@ -26,9 +26,9 @@ import numpy as np
 import orjson
 import tomllib
 
-from quadfleet.analysis.mcapscan import DECOMPRESS_THREADS, ChannelInfo, DamagedRecord, McapScanner, NotMcapError
-from quadfleet.cosim import cdr
 from quadfleet.errors import QuadfleetError
+from quadfleet.runlog import cdr
+from quadfleet.runlog.scanner import DECOMPRESS_THREADS, ChannelInfo, DamagedRecord, McapScanner, NotMcapError
 
 SIGNALS_PLANT = "/signals/plant"
 SIGNALS_LEADER = "/signals/leader"
@@ -401,7 +401,7 @@ def read_log(
 ) -> LogData:
     """Decode ``fields[topic]`` of every topic asked for and the whole messages of ``collect``.
 
-    ``threads``: decompression threads (:class:`~quadfleet.analysis.mcapscan.McapScanner`; 0: none).
+    ``threads``: decompression threads (:class:`~quadfleet.runlog.scanner.McapScanner`; 0: none).
 
     Raises :class:`LogFormatError` if the file is missing or not MCAP. A truncated or damaged file is
     read up to the first unreadable record; :attr:`LogData.warnings` says where it stopped.

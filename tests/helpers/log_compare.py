@@ -32,7 +32,7 @@ def signal_messages(path: str | Path, topic: str) -> list[dict]:
     """Every message of ``topic`` in log order, decoded (CDR, or JSON with null -> NaN)."""
     from mcap.reader import make_reader
 
-    from quadfleet.cosim import cdr
+    from quadfleet.runlog import cdr
 
     out = []
     layouts: dict[int, cdr.CdrLayout] = {}

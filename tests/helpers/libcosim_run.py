@@ -120,8 +120,7 @@ def run_ssp_subprocess(
         out = Path(tmp) / "libcosim.npz"
         cmd = [
             sys.executable,
-            "-m",
-            "quadfleet.cosim.libcosim_run",
+            str(Path(__file__).resolve()),
             str(ssp),
             "--steps",
             str(n_steps),
