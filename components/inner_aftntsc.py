@@ -47,7 +47,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from quadfleet.components import jit, quaternion, sliding
+from quadfleet.components import jit, quaternion
+from quadfleet.components import legacy_sliding as sliding
 from quadfleet.components.inner_common import desired_rate_terms
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.errors import ComponentError, ScenarioError

@@ -25,7 +25,8 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from quadfleet.errors import ScenarioError
+from quadfleet.components import dispatch, kernel
+from quadfleet.errors import ComponentError, QuadfleetError, ScenarioError
 
 Causality = Literal["parameter", "input", "output", "local"]
 Variability = Literal["constant", "fixed", "tunable", "discrete", "continuous"]
@@ -121,11 +122,18 @@ def _check_parameter(spec: ParameterSpec, value: Any, prefix: str) -> Any:
 class Component:
     """Base class of every co-simulation component.
 
-    Subclasses set ``PARAMETERS`` (a tuple of :class:`ParameterSpec`), implement :meth:`_declare`
-    (returning the variable table for the resolved parameters), :meth:`_initialize` (set the internal
-    state from parameters and the current inputs at ``t0``), :meth:`_step` (advance from ``t`` to
-    ``t + h`` with the inputs held, writing outputs in place), and list their internal state attribute
-    names in ``STATE``. Outputs live in ``self.outputs`` (name -> array), inputs in ``self.inputs``.
+    Subclasses set ``PARAMETERS`` (a tuple of :class:`ParameterSpec`) and implement :meth:`_declare`
+    (the variable table for the resolved parameters). A component that runs on laws then implements
+    :meth:`_build`, returning its *kernel data*: a ``NamedTuple`` with the fields ``params`` (constants),
+    ``state`` (the arrays its step advances), ``inputs`` and ``outputs`` (named tuples of the port
+    buffers, the very arrays of ``self.inputs`` / ``self.outputs``) and ``work`` (scratch), whose class
+    is registered with its kernels in :mod:`quadfleet.components.dispatch`. The kernels return a status;
+    :meth:`_failure` turns a non-zero status into the error to raise. A component without kernel data
+    implements :meth:`_initialize` and :meth:`_step` in Python and lists its state attributes in
+    ``STATE``.
+
+    Outputs live in ``self.outputs`` (name -> array), inputs in ``self.inputs``; both are written in
+    place, never rebound.
     """
 
     PARAMETERS: ClassVar[tuple[ParameterSpec, ...]] = ()
@@ -152,16 +160,14 @@ class Component:
         self._validate_parameters()
         self.variables: tuple[Variable, ...] = tuple(self._declare())
         self._by_name = {v.name: v for v in self.variables}
-        self.inputs: dict[str, np.ndarray] = {}
-        self.outputs: dict[str, np.ndarray] = {}
-        for v in self.variables:
-            if v.causality in ("input", "output"):
-                buf = np.zeros(v.shape, dtype=v.dtype)
-                if v.start is not None:
-                    buf[...] = v.start
-                (self.inputs if v.causality == "input" else self.outputs)[v.name] = buf
+        self.inputs = _port_buffers([v for v in self.variables if v.causality == "input"])
+        self.outputs = _port_buffers([v for v in self.variables if v.causality == "output"])
         self.time = 0.0
         self._phase = "instantiated"
+        #: the named structure the kernels run on (None: a Python component)
+        self.kernel_data = self._build()
+        self._kernel_fns = None if self.kernel_data is None else dispatch.kernels_of(self.kernel_data)
+        self._entry = None
 
     # --- hooks for subclasses -------------------------------------------------------------------
     def _validate_parameters(self) -> None:
@@ -169,6 +175,14 @@ class Component:
 
     def _declare(self) -> list[Variable]:
         raise NotImplementedError
+
+    def _build(self) -> Any:
+        """The kernel data of a component that runs on laws (None: :meth:`_initialize` / :meth:`_step`)."""
+        return None
+
+    def _failure(self, status: int, t: float, h: float) -> Exception:
+        """The error a kernel's non-zero ``status`` stands for, in the step ``[t, t + h]``."""
+        return ComponentError(self.name, t, f"failed with status {status}")
 
     def _initialize(self, t0: float) -> None:
         """Set internal state and initial outputs at t0 from parameters and current inputs."""
@@ -188,7 +202,13 @@ class Component:
         self._phase = "initialization"
 
     def exit_initialization_mode(self) -> None:
-        self._initialize(self.time)
+        if self.kernel_data is None:
+            self._initialize(self.time)
+        else:
+            with kernel.numpy_errors():
+                status = self._kernel_fns[0](self.kernel_data, self.time)
+            if status:
+                raise self._failure(int(status), self.time, 0.0)
         self._phase = "stepping"
 
     def set_input(self, name: str, value: np.ndarray) -> None:
@@ -199,20 +219,60 @@ class Component:
         """The current value of output ``name`` (a live view: copy it if you keep it)."""
         return self.outputs[name]
 
+    def step_status(self, t: float, h: float) -> int:
+        """:meth:`do_step` as the master's loop calls it: 0; a failure is raised, an unexpected exception
+        as a :class:`ComponentError` naming this component and the time."""
+        try:
+            self.do_step(t, h)
+        except QuadfleetError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - any failure inside a component is reported by name
+            raise ComponentError(self.name, t, f"{type(exc).__name__}: {exc}") from exc
+        return 0
+
+    def failure(self, status: int, t: float, h: float) -> Exception:
+        """The error of a non-zero kernel ``status`` in the step ``[t, t + h]`` (see :meth:`_failure`)."""
+        return self._failure(int(status), t, h)
+
     def do_step(self, t: float, h: float) -> None:
         """Advance from ``t`` to ``t + h`` with the current inputs held constant (FMI doStep)."""
-        self._step(t, h)
+        if self.kernel_data is None:
+            self._step(t, h)
+        else:
+            status = self._run_step(t, h)
+            if status:
+                raise self._failure(int(status), t, h)
         self.time = t + h
+
+    def _run_step(self, t: float, h: float) -> int:
+        """The step kernel on the kernel data. Compiled: through the compiled entry point once it exists
+        (numba's argument typing costs ~8 us per call on a structure of ~50 arrays, the call itself ~3 us)."""
+        if not kernel.COMPILED:
+            with kernel.numpy_errors():
+                return self._kernel_fns[1](self.kernel_data, t, h)
+        if self._entry is None:
+            status = self._kernel_fns[1](self.kernel_data, t, h)
+            self._entry = kernel.entry_point(self._kernel_fns[1], (self.kernel_data, t, h))
+            return status
+        return self._entry(self.kernel_data, t, h)
 
     def terminate(self) -> None:
         self._phase = "terminated"
+
+    def _state_arrays(self) -> dict[str, Any]:
+        if self.kernel_data is None:
+            return {k: getattr(self, k) for k in self.STATE}
+        return {
+            k: v.bit_generator.state if isinstance(v, np.random.Generator) else np.array(v)
+            for k, v in self.kernel_data.state._asdict().items()
+        }
 
     def get_state(self) -> dict[str, Any]:
         """A deep snapshot of the complete internal state, outputs and inputs (FMI getFMUState)."""
         return copy.deepcopy(
             {
                 "time": self.time,
-                "state": {k: getattr(self, k) for k in self.STATE},
+                "state": self._state_arrays(),
                 "inputs": self.inputs,
                 "outputs": self.outputs,
             }
@@ -222,27 +282,78 @@ class Component:
         """Restore a snapshot taken by :meth:`get_state` (FMI setFMUState)."""
         snap = copy.deepcopy(snapshot)
         self.time = snap["time"]
-        for k, v in snap["state"].items():
-            setattr(self, k, v)
+        if self.kernel_data is None:
+            for k, v in snap["state"].items():
+                setattr(self, k, v)
+        else:
+            state = self.kernel_data.state
+            for k, v in snap["state"].items():
+                target = getattr(state, k)
+                if isinstance(target, np.random.Generator):  # a random stream: its bit generator's state
+                    target.bit_generator.state = v
+                else:
+                    target[...] = v
         for k, v in snap["inputs"].items():
             self.inputs[k][...] = v
         for k, v in snap["outputs"].items():
             self.outputs[k][...] = v
 
     def __deepcopy__(self, memo: dict) -> Component:
-        """Deep copy that shares module references (e.g. the optional compiled kernels) instead of
-        trying to copy them, so a component can be part of another component's snapshot."""
+        """Deep copy that shares module references instead of trying to copy them, so a component can be
+        part of another component's snapshot; a copy builds its own compiled entry point."""
         cls = type(self)
         new = cls.__new__(cls)
         memo[id(self)] = new
         for key, value in self.__dict__.items():
-            new.__dict__[key] = value if isinstance(value, types.ModuleType) else copy.deepcopy(value, memo)
+            if key == "_entry":
+                new.__dict__[key] = None
+            else:
+                new.__dict__[key] = value if isinstance(value, types.ModuleType) else copy.deepcopy(value, memo)
         return new
 
     # --- helpers for subclasses -------------------------------------------------------------------
     @classmethod
     def parameter_defaults(cls) -> dict[str, Any]:
         return {p.name: p.default for p in cls.PARAMETERS}
+
+    def ports(self, tuple_class: type, causality: str, absent: dict[str, np.ndarray] | None = None) -> Any:
+        """A named tuple of this component's port buffers (``causality`` "input" or "output").
+
+        Every field of ``tuple_class`` is the buffer of the port of that name; a field without a port
+        (a port this configuration does not declare) takes its entry of ``absent`` (an empty array of
+        the right dimension, so the kernels' types do not depend on the configuration).
+        """
+        buffers = self.inputs if causality == "input" else self.outputs
+        absent = absent or {}
+        values = {}
+        for field_name in tuple_class._fields:
+            if field_name in buffers:
+                values[field_name] = buffers[field_name]
+            elif field_name in absent:
+                values[field_name] = absent[field_name]
+            else:
+                raise KeyError(f"{type(self).__name__}: no {causality} '{field_name}' and no placeholder")
+        return tuple_class(**values)
+
+
+def _port_buffers(variables: list[Variable]) -> dict[str, np.ndarray]:
+    """Arrays for the ports, initialised to their start values. The 8-byte ones (float64, int64) are views
+    of one contiguous block of words in declaration order, so a component's outputs are one run of
+    memory (one copy for the log, for a snapshot)."""
+    wide = [v for v in variables if np.dtype(v.dtype).itemsize == 8]
+    block = np.zeros(sum(v.size for v in wide))
+    out: dict[str, np.ndarray] = {}
+    at = 0
+    for v in variables:
+        if np.dtype(v.dtype).itemsize == 8:
+            buf = block[at : at + v.size].view(v.dtype).reshape(v.shape)
+            at += v.size
+        else:
+            buf = np.zeros(v.shape, dtype=v.dtype)
+        if v.start is not None:
+            buf[...] = v.start
+        out[v.name] = buf
+    return out
 
 
 def var(

@@ -44,7 +44,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadfleet.components import jit, neighbours, sliding
+from quadfleet.components import jit, neighbours
+from quadfleet.components import legacy_sliding as sliding
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.components.outer_common import (
     BRANCH_NO_LINK,

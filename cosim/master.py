@@ -1,6 +1,6 @@
 """The master algorithm: fixed communication step, Gauss-Seidel or Jacobi, integer multi-rate.
 
-Semantics (documented in docs/cosimulation.md):
+Semantics (docs/architecture.md, "The step loop"):
 
 * Communication points ``t_k = t0 + k h``. A component with rate ``r`` steps at the points where
   ``k % r == 0``, over ``[t_k, t_k + r h]``, with its inputs held (zero-order hold).
@@ -16,19 +16,22 @@ Initialisation follows FMI: every component enters initialisation mode at ``t0``
 direct feedthrough (``FEEDTHROUGH = False``: plant, leader) exit first, then the others in dependency
 order, each after its inputs were set from the outputs already available.
 
-A component exception stops the run as :class:`ComponentError` naming the component and the time;
-:class:`DivergenceError` (non-finite state, quaternion drift) passes through with the time.
+The time loop itself is :mod:`quadfleet.cosim.steploop`, the one definition of these semantics: compiled
+when every component runs on kernel data, as Python otherwise. A component failure stops the run as
+:class:`ComponentError` naming the component and the time; :class:`DivergenceError` (non-finite state,
+quaternion drift) passes through with the time.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 
+from quadfleet.components import kernel
+from quadfleet.cosim import steploop
 from quadfleet.cosim.system import Endpoint, SystemDescription, check_system
-from quadfleet.errors import ComponentError, DivergenceError, QuadfleetError
+from quadfleet.errors import ComponentError, ConnectionError_, QuadfleetError
 
 
 def _view(arrays: dict[str, np.ndarray], ep: Endpoint) -> np.ndarray:
@@ -36,25 +39,26 @@ def _view(arrays: dict[str, np.ndarray], ep: Endpoint) -> np.ndarray:
     return arrays[ep.variable][ep.index + (Ellipsis,)]
 
 
-#: multi-rate schedules repeat every lcm(rates) points; up to this period the due lists are tabulated
-SCHEDULE_TABLE_MAX = 4096
+def _flat_views(a: np.ndarray) -> list[np.ndarray]:
+    """1-D views covering ``a`` (one if it flattens without a copy, else one per row, recursively)."""
+    flat = a.reshape(-1)
+    if a.size == 0 or np.shares_memory(flat, a):
+        return [flat]
+    return [v for row in a for v in _flat_views(row)]
 
-#: one transfer of a copy plan: (destination view, source view, same dtype). Same dtype: ``dst[...] = src``
-#: (a plain element copy, ~0.15 us for an (N, 3) array against ~0.3-0.4 us for ``np.copyto``); otherwise
-#: ``np.copyto`` with its ``same_kind`` casting check, so a connection numpy would refuse still fails
-Transfer = tuple[np.ndarray, np.ndarray, bool]
+
+#: a placeholder transfer (the loop's tuples of views are never empty; no range ever includes it)
+_UNUSED = (np.zeros(1), np.zeros(1))
+_UNUSED_INT = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
 
 
 class Master:
     """Runs a checked :class:`SystemDescription`.
 
-    The per-step work is planned once here (issue 6: the master's own work was ~7 us per step at four
-    components and 13 connections, ~3 us now): each component's incoming connections become a *copy
-    plan* (a tuple of view pairs built from the parsed endpoints), and the schedule becomes, for each
-    point of the multi-rate period, the tuple of due components with their plan and step size
-    ``rate * h``. :meth:`step` then only walks tuples; the values copied and the order of the copies and
-    steps are those of the plain algorithm. ``do_step`` is looked up on the component at every call, so a
-    wrapper installed after construction (as ``benchmarks/bench_components.py`` does) is used.
+    The per-step work is planned once: each component's incoming connections become 1-D view pairs of
+    the schedule (:class:`steploop.Schedule`), in connection order. :meth:`step` runs one communication
+    point, :meth:`advance` many (with the run's log staging, collision bound and scene, see
+    ``cosim.runner``); both through the loop functions of :mod:`~quadfleet.cosim.steploop`.
     """
 
     def __init__(self, system: SystemDescription):
@@ -64,35 +68,40 @@ class Master:
         self.components = system.components
         self.order = list(system.order)
         self.rates = {name: int(system.rates.get(name, 1)) for name in self.order}
-        # transfers[target] = copy plan of (destination view, source view, same dtype), in connection order
-        plans: dict[str, list[Transfer]] = {n: [] for n in self.order}
-        self._edges: list[tuple[str, str]] = []
-        for src, dst in pairs:
-            s = _view(self.components[src.component].outputs, src)
-            d = _view(self.components[dst.component].inputs, dst)
-            plans[dst.component].append((d, s, d.dtype == s.dtype))
-            self._edges.append((src.component, dst.component))
-        self.transfers: dict[str, tuple[Transfer, ...]] = {n: tuple(p) for n, p in plans.items()}
+        self._edges = [(src.component, dst.component) for src, dst in pairs]
         self.t0 = 0.0
         self.k = 0
-        self.last_step: dict[str, tuple[float, float]] = {}
-        self._jacobi = system.scheme == "jacobi"
-        # (name, component, copy plan, step size) per component; the step size is rate * h as before
-        self._entries = {n: (n, self.components[n], self.transfers[n], self.rates[n] * self.h) for n in self.order}
-        self._period = math.lcm(*self.rates.values()) if self.rates else 1
-        self._table = (
-            [self._due_entries(k) for k in range(self._period)] if self._period <= SCHEDULE_TABLE_MAX else None
-        )
-
-    def _due_entries(self, k: int) -> tuple[tuple[str, ...], tuple]:
-        """(names, entries) of the components due at point ``k``, in ``order``."""
-        names = tuple(n for n in self.order if k % self.rates[n] == 0)
-        return names, tuple(self._entries[n] for n in names)
+        comps = [self.components[n] for n in self.order]
+        #: the loop runs compiled: every component has kernel data (and the laws are compiled)
+        self.compiled = kernel.COMPILED and all(c.kernel_data is not None for c in comps)
+        dst, src, idst, isrc = [_UNUSED[0]], [_UNUSED[1]], [_UNUSED_INT[0]], [_UNUSED_INT[1]]
+        entries = []
+        for index, name in enumerate(self.order):
+            lo, ilo = len(dst), len(idst)
+            for s_ep, d_ep in pairs:
+                if d_ep.component != name:
+                    continue
+                d = _view(self.components[name].inputs, d_ep)
+                s = _view(self.components[s_ep.component].outputs, s_ep)
+                if d.dtype != s.dtype or d.dtype not in (np.float64, np.int64):
+                    raise ConnectionError_(
+                        f"connection {s_ep.text} -> {d_ep.text}: {s.dtype} into {d.dtype} "
+                        "(connections carry float64 or int64 values of the same type)"
+                    )
+                pair = (dst, src) if d.dtype == np.float64 else (idst, isrc)
+                for dv, sv in zip(_flat_views(d), _flat_views(s), strict=True):
+                    pair[0].append(dv)
+                    pair[1].append(sv)
+            comp = self.components[name]
+            data = comp.kernel_data if self.compiled else comp
+            entries.append(steploop.Entry(data, self.rates[name], index, lo, len(dst), ilo, len(idst)))
+        self.schedule = steploop.Schedule(
+            tuple(entries), tuple(dst), tuple(src), tuple(idst), tuple(isrc), 0.0, self.h,
+            system.scheme == "jacobi", np.zeros(3, dtype=np.int64),
+        )  # fmt: skip
+        self.loop = steploop if self.compiled else kernel.python_twin(steploop)
 
     # --- lifecycle --------------------------------------------------------------------------------
-    def _set_inputs(self, name: str) -> None:
-        _copy(self.transfers[name])
-
     def _init_order(self) -> list[str]:
         direct = [n for n in self.order if getattr(self.components[n], "FEEDTHROUGH", True)]
         done = [n for n in self.order if n not in direct]
@@ -112,60 +121,70 @@ class Master:
     def initialize(self, t0: float = 0.0) -> None:
         self.t0 = float(t0)
         self.k = 0
+        self.schedule = self.schedule._replace(t0=self.t0)
+        self.schedule.cursor[:] = 0
         for name in self.order:
             self.components[name].enter_initialization_mode(self.t0)
+        entries = {e.index: e for e in self.schedule.entries}
         for name in self._init_order():
             comp = self.components[name]
+            e = entries[self.order.index(name)]
             try:
-                self._set_inputs(name)
+                self.loop.copy_in(self.schedule, e.copy_lo, e.copy_hi, e.icopy_lo, e.icopy_hi)
                 comp.exit_initialization_mode()
             except QuadfleetError:
                 raise
             except Exception as exc:  # noqa: BLE001 - any failure inside a component is reported by name
                 raise ComponentError(name, self.t0, f"initialisation failed: {type(exc).__name__}: {exc}") from exc
-            self.last_step[name] = (self.t0, 0.0)
 
     @property
     def time(self) -> float:
         return self.t0 + self.k * self.h
 
-    def _step_component(self, name: str, t: float, h: float) -> None:
-        try:
-            self.components[name].do_step(t, h)
-        except DivergenceError:
-            raise
-        except ComponentError:
-            raise
-        except Exception as exc:  # noqa: BLE001
-            raise ComponentError(name, t, f"{type(exc).__name__}: {exc}") from exc
-        self.last_step[name] = (t, h)
+    def last_step(self, name: str) -> tuple[float, float]:
+        """``(t, h)`` of the last step of component ``name`` before the current point (``(t0, 0)`` if none)."""
+        r = self.rates[name]
+        if self.k == 0:
+            return (self.t0, 0.0)
+        k = (self.k - 1) // r * r
+        return (self.t0 + k * self.h, r * self.h)
+
+    def due(self, k: int) -> list[str]:
+        """The components that step at point ``k``, in order."""
+        return [n for n in self.order if k % self.rates[n] == 0]
+
+    def _raise_failure(self, k: int) -> None:
+        """The error of the component whose kernel failed at point ``k`` (compiled loop)."""
+        index, status = int(self.schedule.cursor[1]), int(self.schedule.cursor[2])
+        name = self.order[index]
+        rate = self.rates[name]
+        raise self.components[name].failure(status, self.t0 + k * self.h, rate * self.h)
 
     def step(self) -> list[str]:
         """Advance one communication step; return the names of the components that stepped."""
         k = self.k
-        t = self.t0 + k * self.h
-        names, entries = self._table[k % self._period] if self._table is not None else self._due_entries(k)
-        last = self.last_step
-        jacobi = self._jacobi
-        if jacobi:  # every due component's inputs from the outputs of the previous point first
-            for entry in entries:
-                _copy(entry[2])
-        for name, comp, plan, h in entries:
-            if not jacobi:  # Gauss-Seidel: from the outputs as they are now (inlined _copy)
-                for dst, src, same in plan:
-                    if same:
-                        dst[...] = src
-                    else:
-                        np.copyto(dst, src)
-            try:
-                comp.do_step(t, h)
-            except (DivergenceError, ComponentError):
-                raise
-            except Exception as exc:  # noqa: BLE001 - any failure inside a component is reported by name
-                raise ComponentError(name, t, f"{type(exc).__name__}: {exc}") from exc
-            last[name] = (t, h)
+        flags = self.loop.master_step(self.schedule, k)
+        if flags:
+            self._raise_failure(k)
         self.k = k + 1
-        return list(names)
+        return self.due(k)
+
+    def advance(
+        self, k_stop: int, recording: steploop.Recording, watch: steploop.Watch, scene: steploop.SceneCapture
+    ) -> int:
+        """Run points ``k, k + 1, ...`` until ``k_stop`` or a flag (``steploop.run_steps``); the flags.
+
+        A failed component raises its error (the run stops at the failing point, which is not logged).
+        """
+        try:
+            k, flags = self.loop.run_steps(self.schedule, recording, watch, scene, self.k, k_stop)
+        except QuadfleetError:  # raised by a Python component's step: the point it failed at
+            self.k = int(self.schedule.cursor[0])
+            raise
+        self.k = int(k)
+        if flags & steploop.FAILED:
+            self._raise_failure(self.k)
+        return int(flags)
 
     def run(
         self,
@@ -190,12 +209,3 @@ class Master:
                 self.components[name].terminate()
             except Exception:  # noqa: BLE001 - terminate is best effort after an error
                 pass
-
-
-def _copy(plan: tuple[Transfer, ...]) -> None:
-    """Execute a copy plan: every destination view takes its source's current values."""
-    for dst, src, same in plan:
-        if same:
-            dst[...] = src
-        else:
-            np.copyto(dst, src)

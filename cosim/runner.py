@@ -18,10 +18,11 @@ from pathlib import Path
 import numpy as np
 
 import quadfleet
-from quadfleet.components import jit
-from quadfleet.cosim import compiled_loop, staging
+from quadfleet.components import kernel
+from quadfleet.cosim import steploop
 from quadfleet.cosim.builder import build_system, internals, resolved_scenario
 from quadfleet.cosim.master import Master
+from quadfleet.cosim.recording import movement_watch, scene_capture, staging_plan, write_tables
 from quadfleet.cosim.safety import SafetyMonitor
 from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
 from quadfleet.runlog.recorder import RunLog
@@ -63,7 +64,7 @@ def software_versions() -> dict[str, str]:
         "mcap": getattr(mcap, "__version__", "unknown"),
         "orjson": orjson.__version__,
         "python": sys.version.split()[0],
-        "native_step_path": jit.describe(),
+        "native_step_path": kernel.step_path(),
     }
 
 
@@ -101,25 +102,23 @@ def run_scenario(
 ) -> RunResult:
     """Run a validated scenario and write its MCAP log to ``output``.
 
-    ``background_log``: on the compiled loop, compress and write the log's chunks on a second thread
-    (a free core makes the run ~15 % faster; a Monte Carlo worker, whose siblings use the other cores,
-    passes False).
+    ``background_log``: when the loop runs compiled (it releases the GIL), compress and write the log's
+    chunks on a second thread (a free core makes the run faster; a Monte Carlo worker, whose siblings
+    use the other cores, passes False).
     """
     out = check_output_path(Path(output))
-    compiled_loop.loop_mode()  # a bad QUADFLEET_STEP_LOOP fails before anything is written
     system = build_system(sc)
     master = Master(system)
     n_steps = step_count(float(sc["duration"]), system.step)
     scenario_toml = dumps(resolved_scenario(sc, system))
     comps = system.components
     h = system.step
-    log_every = int(sc["log"]["every"])
-    vehicle_every = int(sc["log"]["vehicle_every"])
+    every = {"signals": int(sc["log"]["every"]), "vehicles": int(sc["log"]["vehicle_every"])}
     scene_every = max(1, int(round(1.0 / (float(sc["log"]["scene_rate"]) * h))))
     monitor = SafetyMonitor(sc)
     plant = comps["plant"]
     leader = comps["leader"]
-    compiled_loop.check_forced(system, master, monitor)  # before the log: bad input writes nothing
+    net = comps.get("links")  # the link-failure model, if any: the scene draws the active graph
 
     stop = _StopFlag()
     previous = {}
@@ -132,7 +131,7 @@ def run_scenario(
 
     log = RunLog(out, scenario_toml, software_versions())
     status, reason, code = "completed", "reached the end of the scenario", EXIT_OK
-    extra: dict[str, str] = {}
+    extra: dict[str, str] = {"step_loop": "compiled" if master.compiled else "python"}
     failed_at: float | None = None
     wall0 = time.perf_counter()
     # divergence is detected explicitly (plant health check, safety monitor): numpy's overflow and
@@ -143,97 +142,62 @@ def run_scenario(
         # in the per-vehicle layout the fleet views are logged under the role names; their per-vehicle
         # sources would only repeat the same numbers
         hidden = {src.name for c in comps.values() for src in getattr(c, "sources", ())}
-        logged = [n for n in system.order if n not in hidden]
-        for name in logged:
+        for name in (n for n in system.order if n not in hidden):
             role_internals = internals(comps[name], name) if name in ("outer", "inner") else None
             log.add_component(comps[name], role_internals or None)
-        log.setup_scene(
-            sc["obstacles"],
-            len(sc["fleet"]["initial_position"]),
-            int(sc["log"]["trail_length"]),
-            float(sc["safety"]["vehicle_radius"]),
-        )
+        n = len(sc["fleet"]["initial_position"])
+        log.setup_scene(sc["obstacles"], n, int(sc["log"]["trail_length"]), float(sc["safety"]["vehicle_radius"]))
         log.event(0.0, "started", f"scenario '{sc.get('name', '')}', method {sc['method']}, {n_steps} steps of {h} s")
         master.initialize(0.0)
-        sample_at_start = {n: getattr(comps[n], "OUTPUTS_AT", "start") == "start" for n in system.order}
-        for name in logged:
-            if not sample_at_start[name]:
-                log.log_signals(name, 0.0)
-        log.end_step()
-        net = comps.get("links")  # the link-failure model, if any: draw the active graph in the scene
+        recording = staging_plan(log, comps, master.rates, every)
+        if master.loop.stage_initial(recording, 0.0):
+            recording = write_tables(log, recording)
+        links = (net.outputs["link_active"], net.outputs["leader_link_active"]) if net is not None else ()
+        scene_sources = [plant.outputs["position"], plant.outputs["quaternion"], leader.outputs["leader_position"]]
+        scene = scene_capture(scene_every, scene_sources + list(links))
+        graph = (net.params["adjacency"], net.params["pinning"]) if net is not None else None
 
-        def active_links() -> tuple[np.ndarray, np.ndarray] | None:
-            if net is None:
-                return None
-            o, par = net.outputs, net.params
-            return par["adjacency"] * o["link_active"], par["pinning"] * o["leader_link_active"]
+        def write_scenes(buffers=None) -> None:
+            """The scene updates captured since the last write (``buffers``: the live states at t0)."""
+            rows = [(0, [s.reshape(-1) for s in scene.sources])] if buffers is None else buffers
+            for k, states in rows:
+                p, q, p0 = (states[0].reshape(n, 3), states[1].reshape(n, 4), states[2])
+                active = None
+                if graph is not None:
+                    active = (graph[0] * states[3].reshape(n, n), graph[1] * states[4])
+                log.log_scene(k * h, p, q, p0, active)
 
-        log.log_scene(
-            0.0,
-            plant.outputs["position"],
-            plant.outputs["quaternion"],
-            leader.outputs["leader_position"],
-            active_links(),
-        )
+        def captured() -> list:
+            rows = [(int(scene.points[r]), [b[r] for b in scene.buffers]) for r in range(int(scene.count[0]))]
+            scene.count[0] = 0
+            return rows
+
+        write_scenes()
         monitor.check(0.0, plant.outputs["position"])
-        # 100 updates a run: enough for a progress bar, and the compiled loop's calls end at each of them
+        watch = movement_watch(monitor, plant.outputs["position"])
+        if background_log and master.compiled:  # the compiled loop leaves the GIL free for the writer thread
+            log.start_writer_thread()
+        # 100 updates a run: enough for a progress bar; a block of steps ends at each of them
         progress_every = max(1, n_steps // 100)
-
-        staged = staging.compiled_staging(log, system, master, log_every, vehicle_every)
-        if staged is not None:
-            staged.attach(log)
-
-        def stage_in_python(due: list[str]) -> None:
-            for name in due:
-                if name in hidden:
-                    continue
-                ts, hs = master.last_step[name]
-                label = ts if sample_at_start[name] else ts + hs
-                idx = int(round(label / h))
-                if idx % log_every == 0:
-                    log.log_signals(name, label)
-                if idx % vehicle_every == 0 and name in ("outer", "inner"):
-                    log.log_vehicles(comps[name], label)
-            log.end_step()
-
-        def after_step(k: int, due: list[str]) -> None:
-            if staged is not None:  # every component steps at every point: one kernel call stages the step
-                if staged.stage(master.t0 + (k - 1) * h, h):
-                    log.write_staged()
-            else:
-                stage_in_python(due)
-            t = k * h
-            monitor.check(t, plant.outputs["position"])
-            if k % scene_every == 0:
-                log.log_scene(
-                    t,
-                    plant.outputs["position"],
-                    plant.outputs["quaternion"],
-                    leader.outputs["leader_position"],
-                    active_links(),
-                )
-            if progress is not None and (k % progress_every == 0 or k == n_steps):
-                progress(k, n_steps)
-
         try:
-            loop, step_loop = compiled_loop.prepare(system, master, log, monitor, staged)
-        except ScenarioError:  # QUADFLEET_STEP_LOOP=compiled on a run it does not cover: bad input, no log
-            log.discard()
-            master.terminate()
-            raise
-        extra["step_loop"] = step_loop
-
-        if loop is not None:
-            if background_log:  # the loop leaves the GIL free for the log's writer thread
-                log.start_writer_thread()
-            done = loop.run(n_steps, scene_every, progress, progress_every, lambda: stop.signum is not None)
-        else:
-            done = master.run(n_steps, after_step, should_stop=lambda: stop.signum is not None)
+            while master.k < n_steps and stop.signum is None:
+                k_stop = min(n_steps, (master.k // progress_every + 1) * progress_every)
+                flags = master.advance(k_stop, recording, watch, scene)
+                if flags & steploop.FULL:
+                    recording = write_tables(log, recording)
+                if flags & steploop.MONITOR:
+                    write_scenes(captured())
+                    monitor.check(master.time, plant.outputs["position"])
+                if flags & steploop.SCENES or master.k == k_stop:
+                    write_scenes(captured())
+                if progress is not None and master.k == k_stop:
+                    progress(master.k, n_steps)
+        finally:
+            write_scenes(captured())  # what the loop captured before it stopped
         if stop.signum is not None:
             status = "interrupted"
             reason = f"stopped by {signal.Signals(stop.signum).name} at t = {master.time:.6f} s"
             code = EXIT_SIGNAL.get(stop.signum, EXIT_FAILED)
-        del done
     except DivergenceError as exc:
         status, reason, code, failed_at = "diverged", str(exc), EXIT_FAILED, float(exc.time)
     except ComponentError as exc:

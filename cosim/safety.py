@@ -30,24 +30,21 @@ class SafetyMonitor:
     follower, then obstacle, in index order), two followers touching if the smallest pair ``d2`` is below
     ``(2 vehicle_radius)^2`` (the closest pair, the first in (i, j) order on ties).
 
-    Running that test every step cost ~8-12 us at N = 6 (~20-35 us under cProfile) and ~5 ms at N = 384
-    (issue 6), so the monitor runs it only when a cheap conservative bound cannot exclude a crash (a
-    Verlet-list argument):
+    Running that test every step would cost ~10 us at N = 6 and ~5 ms at N = 384, so the monitor runs it
+    only when a cheap conservative bound cannot exclude a crash (a Verlet-list argument):
 
     * After each exact test it keeps the positions ``ref`` it tested and lower bounds of the margins there,
       ``M_o <= min_jk (d_jk - b_k)`` (follower to obstacle centre, minus the body radius) and
       ``M_p <= min_ij (d_ij - 2 r) / 2`` (between followers, minus the contact distance, halved).
-    * Each step it computes ``moved >= max_j |p_j - ref_j|``, at N <= ``SUM_BOUND_MAX`` from the sum of all
-      squared displacements (one subtraction and one dot product: ~1 us per call), above from the row norms.
+    * Each step the step loop computes ``moved >= max_j |p_j - ref_j|`` (``steploop.largest_movement``).
       By the triangle inequality ``d_jk(now) >= d_jk(ref) - moved`` and ``d_ij(now) >= d_ij(ref) -
       2 moved``, so ``moved < M_o`` proves that no follower is in an obstacle body and ``moved < M_p``
       that no two followers touch: the plain test would not raise, and the step is done.
     * Otherwise the plain test of the part not proven safe runs on the current positions (raising exactly
       as before), which become the new ``ref`` with its margin recomputed; the other part's margin is
       carried over as ``M - moved``, still a lower bound at the new ``ref``.
-    * The compiled loop (``jit_kernels._monitor_flag``) always takes the largest row norm, the tightest
-      form, and calls :meth:`check` only when that bound does not hold; then the sum does not hold
-      either. So the two paths may run different numbers of exact tests, never different outcomes.
+    * The step loop flags the steps where the bound does not hold (``steploop.movement_flag``); only then
+      does Python call :meth:`check`, which computes the same bound and runs the exact tests it needs.
 
     Every bound is shrunk by ``MONITOR_SLACK`` (relative) and ``MONITOR_TINY`` (absolute), far more
     than the rounding of the squared distances, square roots and products involved (< 1e-14 relative),
@@ -62,9 +59,6 @@ class SafetyMonitor:
     margin. Non-finite positions use the all-pairs form (its NaN semantics: argmin picks a NaN first).
     """
 
-    #: ``moved`` is bounded by the sum of all squared displacements up to this many followers (one dot
-    #: product; at most sqrt(N) times the largest row), by the largest row norm above
-    SUM_BOUND_MAX = 16
     #: above this many followers the exact pair test uses the k-d tree (the two cost the same near 48)
     TREE_MIN_FOLLOWERS = 48
     #: the tree pair test searches to 2 r + 2 PAIR_SKIN, so its margin can be up to PAIR_SKIN (m)
@@ -84,15 +78,12 @@ class SafetyMonitor:
         self.check_pairs = self.pair_limit > 0 and n >= 2
         self.check_obstacles = len(self.centers) > 0
         self.search_radius = self.pair_limit + 2.0 * self.PAIR_SKIN
-        self._ref = np.zeros((n, 3))
-        self._diff = np.zeros((n, 3))
-        self._flat = self._diff.reshape(-1)
-        self._rows = np.zeros(n)
-        self._sum_bound = n <= self.SUM_BOUND_MAX
+        #: the positions of the last exact test
+        self.reference = np.zeros((n, 3))
         inf = float("inf")
-        # no exact test yet: -inf forces one; a part that is never checked is safe forever (+inf)
-        self.obstacle_margin = -inf if self.check_obstacles else inf
-        self.pair_margin = -inf if self.check_pairs else inf
+        #: lower bounds of the obstacle and pair margins at the reference; no exact test yet: -inf forces
+        #: one; a part that is never checked is safe forever (+inf)
+        self.margins = np.array([-inf if self.check_obstacles else inf, -inf if self.check_pairs else inf])
         self.exact_obstacle_checks = 0
         self.exact_pair_checks = 0
 
@@ -103,28 +94,31 @@ class SafetyMonitor:
             self._iu = np.triu_indices(self.n, 1)
         return self._iu
 
+    @property
+    def obstacle_margin(self) -> float:
+        return float(self.margins[0])
+
+    @property
+    def pair_margin(self) -> float:
+        return float(self.margins[1])
+
     def check(self, t: float, p: np.ndarray) -> None:
         """Raise :class:`DivergenceError` if a follower is in an obstacle body or two followers touch."""
-        diff = self._diff
-        np.subtract(p, self._ref, out=diff)
-        if self._sum_bound:
-            moved2 = self._flat.dot(self._flat)
-        else:
-            np.multiply(diff, diff, out=diff)
-            moved2 = np.add.reduce(diff, -1, out=self._rows).max()
-        moved = math.sqrt(moved2) * (1.0 + MONITOR_SLACK) + MONITOR_TINY  # NaN for non-finite positions
-        obstacles_safe = moved < self.obstacle_margin
-        pairs_safe = moved < self.pair_margin
+        from quadfleet.cosim.steploop import largest_movement
+
+        moved = largest_movement(p, self.reference, MONITOR_SLACK, MONITOR_TINY)  # NaN for non-finite positions
+        obstacles_safe = moved < self.margins[0]
+        pairs_safe = moved < self.margins[1]
         if obstacles_safe and pairs_safe:
             return
         # the plain test of what the bound cannot exclude, in the plain order (obstacles first)
-        m_o = _lower(self.obstacle_margin - moved) if obstacles_safe else self.exact_obstacles(t, p)
-        m_p = _lower(self.pair_margin - moved) if pairs_safe else self.exact_pairs(t, p)
-        self._ref[...] = p
+        m_o = _lower(self.margins[0] - moved) if obstacles_safe else self.exact_obstacles(t, p)
+        m_p = _lower(self.margins[1] - moved) if pairs_safe else self.exact_pairs(t, p)
+        self.reference[...] = p
         if self.check_obstacles:
-            self.obstacle_margin = m_o
+            self.margins[0] = m_o
         if self.check_pairs:
-            self.pair_margin = m_p
+            self.margins[1] = m_p
 
     def exact_obstacles(self, t: float, p: np.ndarray) -> float:
         """The plain follower-obstacle test at ``p``; return a lower bound of min (d_jk - b_k) (-inf if NaN)."""

@@ -108,89 +108,35 @@ class _SwitchInterval:
 _SWITCH_INTERVAL = _SwitchInterval()
 
 
-class _StagedTopic:
-    """One CDR topic's messages, packed from live source arrays into a staging table, written in blocks.
+class StagedTopic:
+    """One CDR topic of per-step messages: its channel, layout and the source arrays of its fields.
 
-    The sources are views of component outputs (written in place, by contract). A message is one row of
-    ``stage`` (the payload after the CDR header, as 8-byte words); consecutive fields of one dtype are one
-    span of the row, filled by one ``np.concatenate(out=)``, so logging a step costs a few C calls per
-    topic whatever its number of fields. :meth:`flush` hands the staged rows to
-    :meth:`FastMcapWriter.add_message_block` (one packed record array per block).
+    A message is one row of a staging table: the label time, then the fields as 8-byte words in layout
+    order. The sources are live views of component outputs (written in place, by contract). The rows are
+    filled by the step loop (``quadfleet.cosim.steploop.stage_step``, from the plan ``cosim.recording``
+    derives from :attr:`sources`); :meth:`RunLog.write_staged` writes them. ``tables`` are the topic's
+    two staging tables (views of the plan's buffers; the second for the writer thread).
     """
 
-    def __init__(self, channel: int, lay: cdr.CdrLayout, sources: dict[str, np.ndarray], rows: int | None = None):
+    def __init__(self, channel: int, lay: cdr.CdrLayout, sources: dict[str, np.ndarray], component: str, kind: str):
         if lay.size % 8 or any(np.dtype(f.dtype).itemsize != 8 for f in lay.fields):
             raise ValueError("staged CDR topics hold 8-byte fields only (float64, int64)")
-        self.channel = channel
-        self.layout = lay
         if not (lay.fields and lay.fields[0].name == "t" and lay.fields[0].offset == 0):
             raise ValueError("a staged CDR topic starts with its time field 't'")
-        rows = STAGE_ROWS if rows is None else rows
-        self.stage = np.zeros((rows, lay.size // 8))
-        self.stage_int = self.stage.view(np.int64)
-        self._tables = [self.stage]
-        self._active = 0
-        self.rows = rows
-        self.count = 0
+        self.channel = channel
+        self.layout = lay
+        self.component = component
+        self.kind = kind  # "signals" or "vehicles"
+        self.width = lay.size // 8
         self.sequence = 0
-        self.time = np.zeros(1)
-        flat = {"t": self.time} | {name: np.asarray(a).reshape(-1) for name, a in sources.items()}
-        for name, a in flat.items():
-            if name != "t" and not np.shares_memory(a, sources[name]):
-                raise ValueError(f"log source '{name}' is not a view of its array (not contiguous)")
-        self.spans: list[tuple[bool, int, int, list[np.ndarray]]] = []
-        fields = lay.fields
-        k = 0
-        while k < len(fields):
-            j = k
-            while j + 1 < len(fields) and fields[j + 1].dtype == fields[k].dtype:
-                j += 1
-            a = fields[k].offset // 8
-            b = a + sum(f.count for f in fields[k : j + 1])
-            self.spans.append((fields[k].dtype == "int64", a, b, [flat[f.name] for f in fields[k : j + 1]]))
-            k = j + 1
-
-    def stage_message(self, t: float) -> bool:
-        """Pack the sources' current values as the message of time ``t``; True when the table is full."""
-        k = self.count
-        self.time[0] = t
-        for is_int, a, b, srcs in self.spans:
-            dest = (self.stage_int if is_int else self.stage)[k, a:b]
-            if len(srcs) == 1:
-                np.copyto(dest, srcs[0], casting="unsafe")
-            else:
-                np.concatenate(srcs, out=dest, casting="unsafe")
-        self.count = k + 1
-        return self.count == self.rows
-
-    def flush(self, writer: FastMcapWriter) -> None:
-        """Write the staged messages as one block and start the table again."""
-        write_block(writer, self.channel, self.stage, self.count, self.sequence)
-        self.sequence += self.count
-        self.count = 0
-
-    def take(self) -> tuple[int, np.ndarray, int, int]:
-        """(channel, table, rows, first sequence) of the staged messages, and switch to the other table
-        (:meth:`RunLog.start_writer_thread`: the writer thread writes this one meanwhile)."""
-        job = (self.channel, self.stage, self.count, self.sequence)
-        self.sequence += self.count
-        self.count = 0
-        self._active = 1 - self._active
-        self.stage = self._tables[self._active]
-        self.stage_int = self.stage.view(np.int64)
-        return job
-
-    def add_second_table(self) -> None:
-        """A second staging table, for :meth:`take`."""
-        if len(self._tables) == 1:
-            self._tables.append(np.zeros_like(self.stage))
-
-    def use_tables(self, tables: list[np.ndarray]) -> None:
-        """Stage into ``tables`` (views owned by ``cosim.staging``; the first one current, rows kept)."""
-        self._tables = list(tables)
-        self._active = 0
-        self.stage = self._tables[0]
-        self.stage_int = self.stage.view(np.int64)
+        self.tables: list[np.ndarray] = []
+        #: per field after ``t``, in layout order: the source as a flat view (int64 fields as their bits)
+        self.sources: list[np.ndarray] = []
+        for f in lay.fields[1:]:
+            flat = np.asarray(sources[f.name]).reshape(-1)
+            if not np.shares_memory(flat, sources[f.name]):
+                raise ValueError(f"log source '{f.name}' is not a view of its array (not contiguous)")
+            self.sources.append(flat)
 
 
 def write_block(writer: FastMcapWriter, channel: int, stage: np.ndarray, m: int, sequence: int) -> None:
@@ -235,10 +181,11 @@ class RunLog:
         self.writer.add_metadata("software", dict(software))
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._signal_msgs: dict[str, _StagedTopic] = {}
-        self._vehicle_msgs: dict[str, list[_StagedTopic]] = {}
-        self._staged: list[_StagedTopic] = []
-        self._full = False  # some staged topic is full: written at the end of the step
+        self._signal_msgs: dict[str, StagedTopic] = {}
+        self._vehicle_msgs: dict[str, list[StagedTopic]] = {}
+        self._staged: list[StagedTopic] = []
+        #: the staged topics' row counts (owned by the step loop's staging plan, ``cosim.recording``)
+        self.staging_counts: np.ndarray | None = None
         self._ops: queue.Queue | None = None  # the writer thread's work (start_writer_thread)
         self._op_error: BaseException | None = None
         self._op_error_raised = False
@@ -246,8 +193,6 @@ class RunLog:
         self._tables_free = [threading.Event(), threading.Event()]
         for ev in self._tables_free:
             ev.set()
-        #: the compiled staging (cosim.staging) holding the topics' row counts while attached
-        self.compiled_staging = None
         self._seq = 0
         self._event_ch = self._channel("/events", foxglove.EVENT_SCHEMA)
         self._scene_ch: int | None = None
@@ -288,7 +233,7 @@ class RunLog:
         lay, name, text = signals_layout(comp)
         ch = self._cdr_channel(f"/signals/{comp.name}", name, text)
         outputs = {v.name: comp.outputs[v.name] for v in comp.variables if v.causality == "output"}
-        self._signal_msgs[comp.name] = self._stage_topic(ch, lay, outputs)
+        self._signal_msgs[comp.name] = self._stage_topic(ch, lay, outputs, comp.name, "signals")
         if vehicle_internals:
             n = comp.outputs[vehicle_internals[0]].shape[0]
             vlay, vname, vtext = vehicle_layout(comp, vehicle_internals)
@@ -299,36 +244,38 @@ class RunLog:
                     name: comp.outputs[name][j : j + 1] if comp.outputs[name].ndim == 1 else comp.outputs[name][j]
                     for name in vehicle_internals
                 }
-                entries.append(self._stage_topic(vch, vlay, rows))
+                entries.append(self._stage_topic(vch, vlay, rows, comp.name, "vehicles"))
             self._vehicle_msgs[comp.name] = entries
 
-    def _stage_topic(self, ch: int, lay: cdr.CdrLayout, sources: dict[str, np.ndarray]) -> _StagedTopic:
-        topic = _StagedTopic(ch, lay, sources)
+    def _stage_topic(
+        self, ch: int, lay: cdr.CdrLayout, sources: dict[str, np.ndarray], component: str, kind: str
+    ) -> StagedTopic:
+        topic = StagedTopic(ch, lay, sources, component, kind)
         self._staged.append(topic)
         return topic
 
-    def write_staged(self) -> None:
-        """Write every staged topic's messages (the end of a step with a full table, the end of the run).
+    def write_staged(self, counts: np.ndarray) -> int:
+        """Write the first ``counts[i]`` rows of every staged topic ``i``'s current table and reset the
+        counts; return the table set to stage into next (the other one while the writer thread runs).
 
         With the writer thread the tables go to it and staging goes on in the other tables, once the
         thread has written their previous contents.
         """
-        staging = self.compiled_staging
-        if staging is not None:
-            staging.pull()
+        cur = self.table_set
+        jobs = []
+        for i, topic in enumerate(self._staged):
+            m = int(counts[i])
+            jobs.append((topic.channel, topic.tables[cur], m, topic.sequence))
+            topic.sequence += m
+        counts[:] = 0
         if self._ops is None:
-            for topic in self._staged:
-                topic.flush(self.writer)
-        else:
-            cur = self.table_set
-            jobs = [topic.take() for topic in self._staged]
-            self._tables_free[cur].clear()
-            self._submit(lambda: self._write_blocks(jobs, cur))
-            self.table_set = 1 - cur
-            self._tables_free[self.table_set].wait()  # their previous contents are in the file
-        self._full = False
-        if staging is not None:
-            staging.push()
+            self._write_blocks(jobs, cur)
+            return cur
+        self._tables_free[cur].clear()
+        self._submit(lambda: self._write_blocks(jobs, cur))
+        self.table_set = 1 - cur
+        self._tables_free[self.table_set].wait()  # their previous contents are in the file
+        return self.table_set
 
     def _write_blocks(self, jobs: list[tuple[int, np.ndarray, int, int]], tables: int) -> None:
         try:
@@ -349,8 +296,6 @@ class RunLog:
         """
         if self._ops is not None:
             return
-        for topic in self._staged:
-            topic.add_second_table()
         self._ops = queue.Queue(maxsize=WRITER_QUEUE)
         self._thread = threading.Thread(target=self._writer_loop, name="quadfleet-log", daemon=True)
         _SWITCH_INTERVAL.acquire()  # released when the thread stops
@@ -393,32 +338,14 @@ class RunLog:
             _SWITCH_INTERVAL.release()
 
     # --- per-step logging ---------------------------------------------------------------------------
-    def log_signals(self, name: str, t: float) -> None:
-        """Stage the ``/signals/<name>`` message of time ``t`` (written by :meth:`end_step`)."""
-        if self._signal_msgs[name].stage_message(t):
-            self._full = True
+    def _write_remaining(self) -> None:
+        """The rows staged since the last write (the end of the run)."""
+        if self.staging_counts is not None:
+            self.write_staged(self.staging_counts)
 
-    def log_vehicles(self, comp: Component, t: float) -> None:
-        """Stage the ``/vehicles/<j>/<name>`` messages of time ``t`` (written by :meth:`end_step`)."""
-        for topic in self._vehicle_msgs.get(comp.name, ()):
-            if topic.stage_message(t):
-                self._full = True
-
-    def end_step(self) -> None:
-        """After a step's messages are staged: write every staged topic when one of them is full.
-
-        Each topic stages at most one message per step, so no table overflows before this call; the
-        messages of one step are never split between blocks by where in the step a table filled up.
-        """
-        if self._full:
-            self.write_staged()
-
-    def staged_topics(self) -> list[tuple[str, str, _StagedTopic]]:
-        """(kind ``signals`` | ``vehicles``, component name, staged topic) of every per-step topic, in
-        registration order (the compiled loop stages into the same tables)."""
-        out = [("signals", name, topic) for name, topic in self._signal_msgs.items()]
-        out += [("vehicles", name, topic) for name, topics in self._vehicle_msgs.items() for topic in topics]
-        return out
+    def staged_topics(self) -> list[StagedTopic]:
+        """Every per-step topic, in registration order (the order of the counts of :meth:`write_staged`)."""
+        return list(self._staged)
 
     def event(self, t: float, kind: str, message: str) -> None:
         data = orjson.dumps({"t": t, "kind": kind, "message": message})
@@ -515,10 +442,10 @@ class RunLog:
         meta.update(extra or {})
         try:
             if self._ops is not None and self._op_error is None:
-                self.write_staged()
+                self._write_remaining()
                 self._submit(lambda: self._finish_file(meta))
             elif self._op_error is None:
-                self.write_staged()
+                self._write_remaining()
                 self._finish_file(meta)
             self._stop_writer_thread()
             self._raise_writer_error()
