@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from quadfleet.components.formation import formation_error
 
 #: time tolerance when comparing sample times with a window end (sample times are multiples of 1 ns)
 TIME_EPS = 1e-9
@@ -34,13 +33,8 @@ def row_norm(x: np.ndarray) -> np.ndarray:
 
 
 def formation_error_series(positions: np.ndarray, leader_positions: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """ξ_j(t) = p_j(t) − p0(t) − D_j for a whole series: (T, N, 3) from (T, N, 3), (T, 3), (N, 3).
-
-    The shared definition :func:`quadfleet.components.formation.formation_error` is written for one
-    instant ((N, 3) and (3,)); with time moved to the second axis it broadcasts over the series.
-    """
-    xi = formation_error(np.swapaxes(positions, 0, 1), offsets[:, None, :], leader_positions)
-    return np.swapaxes(xi, 0, 1)
+    """The true formation error xi_j(t) = p_j(t) - p0(t) - D_j: (T, N, 3) from (T, N, 3), (T, 3), (N, 3)."""
+    return positions - leader_positions[:, None, :] - offsets[None, :, :]
 
 
 def global_error(err: np.ndarray) -> np.ndarray:

@@ -1,193 +1,131 @@
-"""The avoidance barrier B-hat of eq. (5), its derivative, and the APF vector shared by every method.
+"""The velocity-level avoidance vector of every follower: obstacles and inter-vehicle repulsion.
 
-Spec §1.5 and §2.3 (resolution R-a): the printed integral of B-hat does not exist and the printed
-division by velocity is singular, so the avoidance term is the velocity-level artificial-potential-field
-vector
+    A_j = f1 (.) sum_k B(l_jk; R_b,k, R_a,k) (p_j - c_k) + f2 (.) sum_i w_ji B(m_ji; R_d, R_c) (p_j - p_i)
 
-    A_j = sum_k f1 (.) Bh(l_jk; Rb, Ra) (p_j - c_k) + sum_{i != j} w_ji f2 (.) Bh(m_ji; Rd, Rc) (p_j - p_i)
-
-(pointing away from obstacles and close vehicles) with its exact time derivative A_dot. ``Bh`` is
-evaluated at ``d_eff = max(d, r + clamp (R - r))`` and stays active inside the inner radius (spec §1.5,
-guards 1 and 2); while the clamp is active ``Bh`` is constant, so its derivative is taken as 0 there.
+with the barrier ``B`` of eq. (5) (``quadfleet.components.barrier``), ``l_jk = |p_j - c_k|``,
+``m_ji = |p_j - p_i|``, the per-axis weights f1, f2 and the pair weights ``w_ji`` (1 for every other
+vehicle: sensing-based repulsion; or ``a_ji``: the paper's neighbours only), and its exact time derivative
+``A_dot_j``. A points away from obstacles and close vehicles. The vehicle pairs come from a Verlet list
+(``quadfleet.components.neighbours``); pairs outside their band add exact zeros.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
-
-def barrier(d: np.ndarray, r: float | np.ndarray, R: float | np.ndarray) -> np.ndarray:
-    """B-hat(d; r, R) = 4 (R^2 - r^2)(R^2 - d^2) / (d^2 - r^2)^3 on (r, R), else 0 (eq. 5, as printed)."""
-    d = np.asarray(d, dtype=float)
-    inside = (d > r) & (d < R)
-    d2 = np.where(inside, d * d, 0.0)
-    den = np.where(inside, (d2 - r * r) ** 3, 1.0)
-    return np.where(inside, 4.0 * (R * R - r * r) * (R * R - d2) / den, 0.0)
+from quadfleet.components.barrier import barrier_term, connectivity_term
+from quadfleet.components.kernel import any_of, law, rows, scatter_add2
+from quadfleet.components.neighbours import PairList, refresh_pairs
+from quadfleet.components.vec import add3, const3, dot3, mul3, put3, sub3, vec3
 
 
-def barrier_derivative(d: np.ndarray, r: float | np.ndarray, R: float | np.ndarray) -> np.ndarray:
-    """dB-hat/dd = -8 d (R^2 - r^2)(3R^2 - r^2 - 2d^2) / (d^2 - r^2)^4 on (r, R), else 0 (spec §1.5 [D])."""
-    d = np.asarray(d, dtype=float)
-    inside = (d > r) & (d < R)
-    d2 = np.where(inside, d * d, 0.0)
-    den = np.where(inside, (d2 - r * r) ** 4, 1.0)
-    return np.where(inside, -8.0 * d * (R * R - r * r) * (3 * R * R - r * r - 2 * d2) / den, 0.0)
+class Obstacles(NamedTuple):
+    """Spherical obstacles and the (follower, obstacle) pairs (all of them, follower-major)."""
+
+    centers: np.ndarray  # (K, 3) c_k
+    inner: np.ndarray  # (K,) R_b
+    outer: np.ndarray  # (K,) R_a
+    rows: np.ndarray  # int64 (N K,) follower of pair q
+    cols: np.ndarray  # int64 (N K,) obstacle of pair q
 
 
-def potential(d: np.ndarray, r: float, R: float) -> np.ndarray:
-    """V(d) = ((R^2 - d^2)/(d^2 - r^2))^2 on (r, R), 0 for d >= R; dV/dd = -d B-hat(d) (spec §1.5)."""
-    d = np.asarray(d, dtype=float)
-    inside = (d > r) & (d < R)
-    d2 = np.where(inside, d * d, 0.0)
-    den = np.where(inside, d2 - r * r, 1.0)
-    return np.where(inside, ((R * R - d2) / den) ** 2, 0.0)
+class Repulsion(NamedTuple):
+    """The inter-vehicle band and the pair weights."""
+
+    inner: float  # R_d
+    outer: float  # R_c
+    weights: np.ndarray  # (N, N) w_ji, zero diagonal
+    skin: float  # margin of the Verlet list (m)
 
 
-def clamped_barrier(
-    d: np.ndarray, r: float | np.ndarray, R: float | np.ndarray, clamp: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """B-hat and dB-hat/dd at d_eff = max(d, r + clamp (R - r)); derivative 0 where clamped.
-
-    With ``clamp = 0`` this is the printed function (0 inside the inner radius, unbounded near it).
-    """
-    d = np.asarray(d, dtype=float)
-    if clamp <= 0.0:
-        return barrier(d, r, R), barrier_derivative(d, r, R)
-    floor = r + clamp * (np.asarray(R, dtype=float) - r)
-    clamped = d < floor
-    d_eff = np.where(clamped, floor, d)
-    return barrier(d_eff, r, R), np.where(clamped, 0.0, barrier_derivative(d_eff, r, R))
+class AvoidanceWork(NamedTuple):
+    obstacle_sum: np.ndarray  # (N, 3) sum_k B r
+    obstacle_rate: np.ndarray
+    vehicle_sum: np.ndarray  # (N, 3) sum_i w B r
+    vehicle_rate: np.ndarray
 
 
-def _pair_terms(rel_p: np.ndarray, rel_v: np.ndarray, r, R, clamp: float) -> tuple[np.ndarray, np.ndarray]:
-    """B-hat(|r|) r and its time derivative [B I + (B'/d) r r^T] r_dot for relative vectors (..., 3)."""
-    d = np.sqrt(np.sum(rel_p * rel_p, axis=-1))
-    B, dB = clamped_barrier(d, r, R, clamp)
-    safe_d = np.where(d > 0.0, d, 1.0)
-    radial = np.sum(rel_p * rel_v, axis=-1)
-    term = B[..., None] * rel_p
-    term_dot = B[..., None] * rel_v + (dB / safe_d * radial)[..., None] * rel_p
-    return term, term_dot
+def obstacle_pairs(centers: np.ndarray, inner: np.ndarray, outer: np.ndarray, n: int) -> Obstacles:
+    k = centers.shape[0]
+    rows_, cols_ = np.divmod(np.arange(n * k, dtype=np.int64), max(k, 1))
+    return Obstacles(np.ascontiguousarray(centers, dtype=float).reshape(-1, 3), inner.astype(float),
+                     outer.astype(float), rows_, cols_)  # fmt: skip
 
 
-def active_pair_terms(
-    d: np.ndarray, rel_p: np.ndarray, rel_v: np.ndarray, r, R, clamp: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_pair_terms` for pairs known to be active (:func:`active_pairs`), with their distances ``d``.
-
-    On such pairs ``d_eff = max(d, r + clamp (R - r))`` lies in (r, R), so the masks of :func:`barrier` and
-    :func:`barrier_derivative` are all true and drop out: the same expressions, evaluated in the same
-    order, give the same values with a third of the numpy calls.
-    """
-    clamped = None
-    if clamp > 0.0:
-        floor = r + clamp * (np.asarray(R, dtype=float) - r)
-        clamped = d < floor
-        d_eff = np.where(clamped, floor, d)
-    else:
-        d_eff = d
-    d2 = d_eff * d_eff
-    K = R * R - r * r
-    base = d2 - r * r
-    B = 4.0 * K * (R * R - d2) / base**3
-    dB = -8.0 * d_eff * K * (3 * R * R - r * r - 2 * d2) / base**4
-    if clamped is not None:
-        dB = np.where(clamped, 0.0, dB)
-    safe_d = np.where(d > 0.0, d, 1.0)
-    radial = np.add.reduce(rel_p * rel_v, -1)
-    Bc = B[:, None]
-    return Bc * rel_p, Bc * rel_v + (dB / safe_d * radial)[:, None] * rel_p
+def new_avoidance_work(n: int) -> AvoidanceWork:
+    return AvoidanceWork(*(np.zeros((n, 3)) for _ in range(4)))
 
 
-def pair_sums(
-    rows: np.ndarray,
-    d: np.ndarray,
-    rel_p: np.ndarray,
-    rel_v: np.ndarray,
-    r,
-    R,
-    clamp: float,
-    n: int,
-    pair_weights: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-row sums of B-hat(|r|) r and its time derivative over a list of active pairs, (n, 3) each.
-
-    ``rows`` (M,) is the agent j of each pair (non-decreasing, as ``np.nonzero`` lists them), ``d`` (M,)
-    the distances, ``rel_p``, ``rel_v`` (M, 3) the relative positions and velocities, ``r``, ``R`` the radii
-    (scalars or (M,)), ``pair_weights`` (M,) optional w_ji; every pair must be active
-    (:func:`active_pairs`). The terms are accumulated in list order (``np.add.at`` is sequential), so
-    this gives, bit for bit, the sums over all pairs that :func:`obstacle_apf` and :func:`vehicle_apf`
-    form (every inactive pair adds an exact 0 there).
-    """
-    term, term_dot = active_pair_terms(d, rel_p, rel_v, r, R, clamp)
-    if pair_weights is not None:
-        w = pair_weights[:, None]
-        term = w * term
-        term_dot = w * term_dot
-    S = np.zeros((n, 3))
-    S_dot = np.zeros((n, 3))
-    np.add.at(S, rows, term)
-    np.add.at(S_dot, rows, term_dot)
-    return S, S_dot
+@law
+def obstacle_sums(ob: Obstacles, clamp: float, p, v, w: AvoidanceWork) -> None:
+    """``sum_k B(l_jk) (p_j - c_k)`` and its rate into ``w`` (zero where no obstacle band holds a follower)."""
+    w.obstacle_sum[:, :] = 0.0
+    w.obstacle_rate[:, :] = 0.0
+    hit = False
+    for q in rows(0, ob.rows.shape[0]):
+        rel = sub3(vec3(p, ob.rows[q]), vec3(ob.centers, ob.cols[q]))
+        hit = np.logical_or(hit, dot3(rel, rel) < ob.outer[ob.cols[q]] * ob.outer[ob.cols[q]])
+    if not any_of(hit):
+        return
+    for q in rows(0, ob.rows.shape[0]):
+        j, k = ob.rows[q], ob.cols[q]
+        term, rate = barrier_term(sub3(vec3(p, j), vec3(ob.centers, k)), vec3(v, j), ob.inner[k], ob.outer[k], clamp)
+        for c in range(3):
+            scatter_add2(w.obstacle_sum, j, c, term[c])
+            scatter_add2(w.obstacle_rate, j, c, rate[c])
 
 
-def active_pairs(d: np.ndarray, r, R, clamp: float) -> np.ndarray:
-    """Mask of the pairs at distance ``d`` whose clamped barrier or its derivative can be non-zero.
-
-    B-hat at ``d_eff = max(d, r + clamp (R - r))`` is non-zero only for ``r < d_eff < R``: ``d < R`` with
-    the clamp (``d_eff > r`` always), ``r < d < R`` without it (:func:`clamped_barrier`).
-    """
-    if clamp > 0.0:
-        return d < R
-    return (d > r) & (d < R)
-
-
-def obstacle_apf(
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    centers: np.ndarray,
-    inner: np.ndarray,
-    outer: np.ndarray,
-    weight: np.ndarray,
-    clamp: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Obstacle part of A_j and A_dot_j: sum_k f1 (.) B-hat(l_jk)(p_j - c_k); shapes (N,3) -> (N,3)."""
-    if len(centers) == 0:
-        z = np.zeros_like(positions)
-        return z, z.copy()
-    rel_p = positions[:, None, :] - centers[None, :, :]  # (N, K, 3)
-    rel_v = np.broadcast_to(velocities[:, None, :], rel_p.shape)
-    term, term_dot = _pair_terms(rel_p, rel_v, inner[None, :], outer[None, :], clamp)
-    return weight * term.sum(axis=1), weight * term_dot.sum(axis=1)
+@law
+def vehicle_sums(rep: Repulsion, pairs: PairList, clamp: float, p, v, w: AvoidanceWork) -> None:
+    """``sum_i w_ji B(m_ji) (p_j - p_i)`` and its rate into ``w``, over the Verlet list's pairs."""
+    w.vehicle_sum[:, :] = 0.0
+    w.vehicle_rate[:, :] = 0.0
+    refresh_pairs(pairs, p, rep.weights, rep.outer, rep.skin)
+    count = pairs.count[0]
+    hit = False
+    for q in rows(0, count):
+        rel = sub3(vec3(p, pairs.rows[q]), vec3(p, pairs.cols[q]))
+        hit = np.logical_or(hit, dot3(rel, rel) < rep.outer * rep.outer)
+    if not any_of(hit):
+        return
+    for q in rows(0, count):
+        j, i = pairs.rows[q], pairs.cols[q]
+        term, rate = barrier_term(sub3(vec3(p, j), vec3(p, i)), sub3(vec3(v, j), vec3(v, i)), rep.inner, rep.outer,
+                                  clamp)  # fmt: skip
+        weight = rep.weights[j, i]
+        for c in range(3):
+            scatter_add2(w.vehicle_sum, j, c, weight * term[c])
+            scatter_add2(w.vehicle_rate, j, c, weight * rate[c])
 
 
-def vehicle_apf(
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    pair_weights: np.ndarray,
-    inner: float,
-    outer: float,
-    weight: np.ndarray,
-    clamp: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Inter-vehicle repulsion part of A_j and A_dot_j: sum_i w_ji f2 (.) B-hat(m_ji)(p_j - p_i).
-
-    ``pair_weights`` is the (N, N) matrix w_ji with a zero diagonal (all ones off the diagonal for
-    all-pairs, sensing-based repulsion; the adjacency matrix for the paper's neighbours-only variant).
-    """
-    rel_p = positions[:, None, :] - positions[None, :, :]  # (N, N, 3): p_j - p_i
-    rel_v = velocities[:, None, :] - velocities[None, :, :]
-    term, term_dot = _pair_terms(rel_p, rel_v, inner, outer, clamp)
-    w = pair_weights[:, :, None]
-    return weight * (w * term).sum(axis=1), weight * (w * term_dot).sum(axis=1)
+@law
+def avoidance(ob: Obstacles, rep: Repulsion, pairs: PairList, f1, f2, clamp: float, p, v, w: AvoidanceWork,
+              A, A_dot) -> None:  # fmt: skip
+    """``A`` and ``A_dot`` (N, 3): ``f1 (.) obstacle sums + f2 (.) vehicle sums``."""
+    obstacle_sums(ob, clamp, p, v, w)
+    vehicle_sums(rep, pairs, clamp, p, v, w)
+    for j in rows(0, p.shape[0]):
+        put3(A, j, add_weighted(f1, vec3(w.obstacle_sum, j), f2, vec3(w.vehicle_sum, j)))
+        put3(A_dot, j, add_weighted(f1, vec3(w.obstacle_rate, j), f2, vec3(w.vehicle_rate, j)))
 
 
-def min_pair_distance(positions: np.ndarray) -> float:
-    """Smallest distance over all pairs of rows of ``positions`` (inf for fewer than two)."""
-    n = len(positions)
-    if n < 2:
-        return float("inf")
-    diff = positions[:, None, :] - positions[None, :, :]
-    d = np.sqrt(np.sum(diff * diff, axis=-1))
-    d[np.diag_indices(n)] = np.inf
-    return float(d.min())
+@law
+def add_weighted(f1, a, f2, b):
+    """``f1 (.) a + f2 (.) b`` for per-axis weights (3,)."""
+    return add3(mul3(const3(f1), a), mul3(const3(f2), b))
+
+
+@law
+def attraction(edges_rows, weights, msg_p, msg_v, f3, r: float, R: float, clamp: float, p, v, A,
+               A_dot) -> None:  # fmt: skip
+    """Subtract the connectivity attraction ``f3 (.) sum_q w_q B~(|p_j - P_q|) (p_j - P_q)`` (and its rate)
+    over the graph edges from ``A``, ``A_dot``: neighbours drifting towards the communication radius R pull."""
+    for q in rows(0, edges_rows.shape[0]):
+        j = edges_rows[q]
+        term, rate = connectivity_term(sub3(vec3(p, j), vec3(msg_p, q)), sub3(vec3(v, j), vec3(msg_v, q)), r, R,
+                                       clamp)  # fmt: skip
+        for c in range(3):
+            scatter_add2(A, j, c, -f3[c] * weights[q] * term[c])
+            scatter_add2(A_dot, j, c, -f3[c] * weights[q] * rate[c])

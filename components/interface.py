@@ -262,10 +262,7 @@ class Component:
     def _state_arrays(self) -> dict[str, Any]:
         if self.kernel_data is None:
             return {k: getattr(self, k) for k in self.STATE}
-        return {
-            k: v.bit_generator.state if isinstance(v, np.random.Generator) else np.array(v)
-            for k, v in self.kernel_data.state._asdict().items()
-        }
+        return _snapshot(self.kernel_data.state)
 
     def get_state(self) -> dict[str, Any]:
         """A deep snapshot of the complete internal state, outputs and inputs (FMI getFMUState)."""
@@ -286,13 +283,7 @@ class Component:
             for k, v in snap["state"].items():
                 setattr(self, k, v)
         else:
-            state = self.kernel_data.state
-            for k, v in snap["state"].items():
-                target = getattr(state, k)
-                if isinstance(target, np.random.Generator):  # a random stream: its bit generator's state
-                    target.bit_generator.state = v
-                else:
-                    target[...] = v
+            _restore(self.kernel_data.state, snap["state"])
         for k, v in snap["inputs"].items():
             self.inputs[k][...] = v
         for k, v in snap["outputs"].items():
@@ -334,6 +325,31 @@ class Component:
             else:
                 raise KeyError(f"{type(self).__name__}: no {causality} '{field_name}' and no placeholder")
         return tuple_class(**values)
+
+
+def _snapshot(state: Any) -> dict[str, Any]:
+    """Copies of a kernel state (a named tuple of arrays, random generators and named tuples), by field."""
+    out: dict[str, Any] = {}
+    for key, value in state._asdict().items():
+        if isinstance(value, np.random.Generator):  # a random stream: its bit generator's state
+            out[key] = copy.deepcopy(value.bit_generator.state)
+        elif hasattr(value, "_asdict"):
+            out[key] = _snapshot(value)
+        else:
+            out[key] = np.array(value)
+    return out
+
+
+def _restore(state: Any, snapshot: dict[str, Any]) -> None:
+    """Write a :func:`_snapshot` back into the kernel state's arrays (in place)."""
+    for key, value in snapshot.items():
+        target = getattr(state, key)
+        if isinstance(target, np.random.Generator):
+            target.bit_generator.state = value
+        elif hasattr(target, "_asdict"):
+            _restore(target, value)
+        else:
+            target[...] = value
 
 
 def _port_buffers(variables: list[Variable]) -> dict[str, np.ndarray]:

@@ -183,15 +183,22 @@ if COMPILED:
     if not _CACHE:
         sys.stderr.write("quadfleet: no writable cache folder for the compiled laws; they compile in every process\n")
 
-    def law(fn):
-        """A law (or a component step): compiled by numba, cached on disk, GIL released."""
-        dispatcher = _numba.njit(cache=_CACHE, nogil=True, error_model="numpy")(fn)
+    def _compile(fn, **options):
+        """``numba.njit`` with the package's options, cached on disk where the function has a source file."""
+        try:
+            dispatcher = _numba.njit(cache=_CACHE, nogil=True, error_model="numpy", **options)(fn)
+        except RuntimeError:  # no cache locator (a function defined outside a file, e.g. in a notebook)
+            dispatcher = _numba.njit(cache=False, nogil=True, error_model="numpy", **options)(fn)
         dispatcher.__doc__ = fn.__doc__
         return dispatcher
 
+    def law(fn):
+        """A law (or a component step): compiled by numba, cached on disk, GIL released."""
+        return _compile(fn)
+
     def inline_law(fn):
         """A tiny law inlined where it is called (a call would copy its tuple arguments)."""
-        return _numba.njit(cache=_CACHE, nogil=True, error_model="numpy", inline="always")(fn)
+        return _compile(fn, inline="always")
 
     rows = range
 

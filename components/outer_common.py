@@ -34,7 +34,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from quadfleet.components import avoidance, formation, jit, neighbours
+from quadfleet.components import jit
+from quadfleet.components import legacy_avoidance as avoidance
+from quadfleet.components import legacy_formation as formation
+from quadfleet.components import legacy_neighbours as neighbours
 from quadfleet.components.attitude_command import AttitudeCommandShaper, vecdot
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
 from quadfleet.errors import ScenarioError

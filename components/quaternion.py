@@ -70,6 +70,16 @@ def quat_rate(Q, w):
 
 
 @inline_law
+def body_rate(Q, Q_dot):
+    """``w = 2 E(Q)^T Q_dot / |Q|^2``: the body rate of a (not necessarily unit) quaternion path, the inverse
+    of eq. (2) (``E(Q)^T E(Q) = |Q|^2 I``); ``E(Q)^T x = eta x_v - q x x_v - x_4 q``."""
+    q = vector_part(Q)
+    x = vector_part(Q_dot)
+    r = sub3(sub3(scale3(Q[3], x), cross3(q, x)), scale3(Q_dot[3], q))
+    return scale3(2.0 / dot4(Q, Q), r)
+
+
+@inline_law
 def quat_normalized(Q):
     """``Q / |Q|``."""
     return scale4(1.0 / np.sqrt(dot4(Q, Q)), Q)

@@ -113,6 +113,16 @@ if COMPILED:
         return (s * a[0], s * a[1], s * a[2], s * a[3])
 
     @inline_law
+    def add4(a, b):
+        """a + b of 4-vectors."""
+        return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3])
+
+    @inline_law
+    def sub4(a, b):
+        """a - b of 4-vectors."""
+        return (a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3])
+
+    @inline_law
     def mul3(a, b):
         """The element-wise (Hadamard) product a (.) b."""
         return (a[0] * b[0], a[1] * b[1], a[2] * b[2])
@@ -143,13 +153,47 @@ if COMPILED:
         return (np.sign(a[0]), np.sign(a[1]), np.sign(a[2]))
 
     @inline_law
+    def abs3(a):
+        """|a| component-wise."""
+        return (np.abs(a[0]), np.abs(a[1]), np.abs(a[2]))
+
+    @inline_law
+    def select3(condition, a, b):
+        """Component-wise choice: ``a_c`` where ``condition_c`` holds, else ``b_c``."""
+        return (
+            a[0] if condition[0] else b[0],
+            a[1] if condition[1] else b[1],
+            a[2] if condition[2] else b[2],
+        )
+
+    @inline_law
+    def less3(a, s):
+        """The component-wise condition ``a_c < s``."""
+        return (a[0] < s, a[1] < s, a[2] < s)
+
+    @inline_law
+    def greater3(a, s):
+        """The component-wise condition ``a_c > s``."""
+        return (a[0] > s, a[1] > s, a[2] > s)
+
+    @inline_law
+    def and3(a, b):
+        """Component-wise ``a_c and b_c`` of two conditions."""
+        return (a[0] and b[0], a[1] and b[1], a[2] and b[2])
+
+    @inline_law
+    def any3(a):
+        """Some component of the condition holds (an element value)."""
+        return a[0] or a[1] or a[2]
+
+    @inline_law
     def map3(f, a, params):
-        """``f(a_c, params)`` for each component c: a law of one value applied to a vector.
+        """``f(a_c, *params)`` for each component c: a law of one value applied to a vector.
 
         ``f`` returns a pair of values; the result is the pair of vectors."""
-        x = f(a[0], params)
-        y = f(a[1], params)
-        z = f(a[2], params)
+        x = f(a[0], *params)
+        y = f(a[1], *params)
+        z = f(a[2], *params)
         return (x[0], y[0], z[0]), (x[1], y[1], z[1])
 
 else:
@@ -225,6 +269,8 @@ else:
         return np.multiply(s, a)
 
     scale4 = scale3
+    add4 = add3
+    sub4 = sub3
 
     def mul3(a, b) -> np.ndarray:
         """The element-wise (Hadamard) product a (.) b."""
@@ -249,9 +295,33 @@ else:
         """sgn(a) component-wise (0 at 0)."""
         return np.sign(a)
 
+    def abs3(a) -> np.ndarray:
+        """|a| component-wise."""
+        return np.abs(a)
+
+    def select3(condition, a, b) -> np.ndarray:
+        """Component-wise choice: ``a_c`` where ``condition_c`` holds, else ``b_c``."""
+        return np.where(condition, a, b)
+
+    def less3(a, s) -> np.ndarray:
+        """The component-wise condition ``a_c < s``."""
+        return np.less(a, s)
+
+    def greater3(a, s) -> np.ndarray:
+        """The component-wise condition ``a_c > s``."""
+        return np.greater(a, s)
+
+    def and3(a, b) -> np.ndarray:
+        """Component-wise ``a_c and b_c`` of two conditions."""
+        return np.logical_and(a, b)
+
+    def any3(a) -> np.ndarray:
+        """Some component of the condition holds (an element value)."""
+        return np.any(a, axis=0)
+
     def map3(f, a, params):
-        """``f(a_c, params)`` for each component c, here on all components at once."""
-        return f(np.asarray(a), params)
+        """``f(a_c, *params)`` for each component c, here on all components at once."""
+        return f(np.asarray(a), *params)
 
 
 @inline_law

@@ -21,8 +21,8 @@ from quadfleet.scenarios.schema import adjacency_matrix, pinning_vector
 # method -> (outer class path, inner class path)
 METHOD_CLASSES = {
     "aftntsc": ("quadfleet.components.outer_aftntsc:OuterAftntsc", "quadfleet.components.inner_aftntsc:InnerAftntsc"),
-    "ccfc": ("quadfleet.components.ccfc:OuterCcfc", "quadfleet.components.ccfc:InnerPd"),
-    "ftc": ("quadfleet.components.ftc:OuterFtc", "quadfleet.components.ftc:InnerFtc"),
+    "ccfc": ("quadfleet.components.outer_ccfc:OuterCcfc", "quadfleet.components.ccfc:InnerPd"),
+    "ftc": ("quadfleet.components.outer_ftc:OuterFtc", "quadfleet.components.ftc:InnerFtc"),
 }
 
 # outputs of the controllers that are exchanged with other components; every other output is an internal

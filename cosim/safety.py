@@ -143,7 +143,7 @@ class SafetyMonitor:
             return float("inf")
         self.exact_pair_checks += 1
         if self.use_tree and np.isfinite(p).all():
-            from quadfleet.components import neighbours  # scipy's k-d tree: imported only for large fleets
+            from quadfleet.components import legacy_neighbours as neighbours  # scipy's k-d tree (large fleets)
 
             a, b, d2 = neighbours.pair_distances2(p, self.search_radius)
             inside = d2 < self.pair_limit2

@@ -42,9 +42,9 @@ COMPONENTS: dict[str, str] = {
     "leader": "quadfleet.components.leader:LeaderReference",
     "outer_aftntsc": "quadfleet.components.outer_aftntsc:OuterAftntsc",
     "inner_aftntsc": "quadfleet.components.inner_aftntsc:InnerAftntsc",
-    "outer_ccfc": "quadfleet.components.ccfc:OuterCcfc",
+    "outer_ccfc": "quadfleet.components.outer_ccfc:OuterCcfc",
     "inner_pd": "quadfleet.components.ccfc:InnerPd",
-    "outer_ftc": "quadfleet.components.ftc:OuterFtc",
+    "outer_ftc": "quadfleet.components.outer_ftc:OuterFtc",
     "inner_ftc": "quadfleet.components.ftc:InnerFtc",
 }
 STRUCTURAL = ("n_agents", "actuation")

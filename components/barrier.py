@@ -1,0 +1,93 @@
+"""The avoidance barrier of eq. (5), its derivative, and the velocity-level avoidance term of one pair.
+
+    B(d; r, R)  = 4 (R^2 - r^2)(R^2 - d^2) / (d^2 - r^2)^3     on r < d < R, 0 elsewhere      (eq. 5)
+    B'(d; r, R) = -8 d (R^2 - r^2)(3 R^2 - r^2 - 2 d^2) / (d^2 - r^2)^4
+
+The printed integral of B does not exist and the printed division by the velocity is singular, so the
+avoidance acts through the velocity-level vector ``B(|r|) r`` of each pair and its exact time derivative
+(docs/deviations.md). The barrier is evaluated at ``d_eff = max(d, r + clamp (R - r))``: with
+``clamp > 0`` it stays finite (and active) inside the inner radius, with its derivative taken as 0 where
+the clamp acts; ``clamp = 0`` is the printed function.
+
+The connectivity barrier of the attraction term (the mirror image: zero below ``r``, unbounded at the
+communication radius ``R``) is ``B~(d) = 4 (R^2 - r^2)(d^2 - r^2) / (R^2 - d^2)^3``, evaluated at
+``min(d, R - clamp (R - r))``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from quadfleet.components.kernel import law, select
+from quadfleet.components.vec import add3, dot3, scale3
+
+
+@law
+def barrier(d, r, R):
+    """``B(d; r, R)`` of eq. (5) on ``r < d < R``, 0 elsewhere."""
+    inside = np.logical_and(d > r, d < R)
+    base = select(inside, d * d - r * r, 1.0)
+    return select(inside, 4.0 * (R * R - r * r) * (R * R - d * d) / (base * base * base), 0.0)
+
+
+@law
+def barrier_slope(d, r, R):
+    """``dB/dd`` on ``r < d < R``, 0 elsewhere."""
+    inside = np.logical_and(d > r, d < R)
+    base = select(inside, d * d - r * r, 1.0)
+    return select(inside, -8.0 * d * (R * R - r * r) * (3.0 * R * R - r * r - 2.0 * d * d) / (base * base) ** 2, 0.0)
+
+
+@law
+def clamped_barrier(d, r, R, clamp: float):
+    """``(B, dB/dd)`` at ``d_eff = max(d, r + clamp (R - r))``; the slope is 0 where the clamp acts."""
+    floor = r + clamp * (R - r)
+    clamped = d < floor
+    d_eff = select(clamped, floor, d)
+    return barrier(d_eff, r, R), select(clamped, 0.0, barrier_slope(d_eff, r, R))
+
+
+@law
+def barrier_term(rel_p, rel_v, r, R, clamp: float):
+    """One pair's avoidance vector ``B(|rel_p|) rel_p`` and its time derivative.
+
+    ``rel_p`` = p_j - c (an obstacle centre or another vehicle), ``rel_v`` its rate; the derivative is
+    ``B rel_v + (B'/d) (rel_p . rel_v) rel_p``.
+    """
+    d = np.sqrt(dot3(rel_p, rel_p))
+    B, dB = clamped_barrier(d, r, R, clamp)
+    radial = dB / select(d > 0.0, d, 1.0) * dot3(rel_p, rel_v)
+    return scale3(B, rel_p), add3(scale3(B, rel_v), scale3(radial, rel_p))
+
+
+@law
+def connectivity_barrier(d, r, R, clamp: float):
+    """``(B~, dB~/dd)``: ``4 (R^2 - r^2)(d^2 - r^2) / (R^2 - d^2)^3`` for ``d > r`` (0 below), at
+    ``min(d, R - clamp (R - r))``; ``dB~/dd = 8 d (R^2 - r^2)(R^2 + 2 d^2 - 3 r^2) / (R^2 - d^2)^4``, 0 where
+    the clamp acts. ``clamp`` in (0, 1): the barrier is infinite at ``R``."""
+    ceiling = R - clamp * (R - r)
+    clamped = d > ceiling
+    de = select(clamped, ceiling, d)
+    active = de > r
+    K = R * R - r * r
+    w = R * R - de * de
+    B = select(active, 4.0 * K * (de * de - r * r) / (w * w * w), 0.0)
+    slope = 8.0 * de * K * (R * R + 2.0 * de * de - 3.0 * r * r) / (w * w * w * w)
+    return B, select(np.logical_and(active, np.logical_not(clamped)), slope, 0.0)
+
+
+@law
+def connectivity_term(rel_p, rel_v, r, R, clamp: float):
+    """One neighbour pair's attraction vector ``B~(|rel_p|) rel_p`` and its time derivative."""
+    d = np.sqrt(dot3(rel_p, rel_p))
+    B, dB = connectivity_barrier(d, r, R, clamp)
+    radial = dB / select(d > 0.0, d, 1.0) * dot3(rel_p, rel_v)
+    return scale3(B, rel_p), add3(scale3(B, rel_v), scale3(radial, rel_p))
+
+
+@law
+def potential(d, r, R):
+    """``V(d) = ((R^2 - d^2)/(d^2 - r^2))^2`` on ``(r, R)``, 0 for ``d >= R``: ``dV/dd = -d B(d)``."""
+    inside = np.logical_and(d > r, d < R)
+    base = select(inside, d * d - r * r, 1.0)
+    return select(inside, ((R * R - d * d) / base) ** 2, 0.0)
