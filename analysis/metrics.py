@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-
 #: time tolerance when comparing sample times with a window end (sample times are multiples of 1 ns)
 TIME_EPS = 1e-9
 #: time samples per block in the pairwise-distance minimum (bounds the memory for large fleets)

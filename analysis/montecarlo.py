@@ -174,12 +174,10 @@ class Study:
 
 
 def _check_settings(s: StudySettings) -> None:
-    from quadfleet.components import jit
-    from quadfleet.cosim import compiled_loop
+    from quadfleet.components import kernel
     from quadfleet.scenarios.schema import METHODS
 
-    jit.setting()  # a bad QUADFLEET_NUMBA or QUADFLEET_STEP_LOOP fails the study before it starts
-    compiled_loop.loop_mode()
+    kernel.setting()  # a bad QUADFLEET_NUMBA fails the study before it starts
 
     if not s.methods:
         raise ScenarioError("--methods", "", "give at least one method")

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import click
 
+from quadfleet.components.registry import COMPONENTS
+
 
 @click.command("export-fmus")
 @click.option(
@@ -43,8 +45,7 @@ import click
     "components",
     multiple=True,
     metavar="NAME",
-    help="Component to export (repeatable; default: every one that imports): plant, leader, outer_aftntsc, "
-    "inner_aftntsc, outer_ccfc, inner_pd, outer_ftc, inner_ftc.",
+    help="Component to export (repeatable; default: every one that imports): " + ", ".join(COMPONENTS) + ".",
 )
 def export_fmus(out_dir: str, fmi: str, agents: int, actuation: str, components: tuple[str, ...]) -> None:
     """Export the components as co-simulation FMUs (pythonfmu / pythonfmu3) and validate them with fmpy."""

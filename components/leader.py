@@ -30,6 +30,12 @@ def leader_reference(t: float, origin, velocity, amplitude, frequency, c):
     return p, v, a
 
 
+def leader_state(t: float, origin, velocity, amplitude, frequency) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(p0, v0, v0_dot)`` at time ``t``, each (3,): :func:`leader_reference` on every axis (set-up, analysis)."""
+    args = [np.asarray(a, dtype=float) for a in (origin, velocity, amplitude, frequency)]
+    return tuple(np.array(axis) for axis in zip(*(leader_reference(float(t), *args, c) for c in range(3))))
+
+
 class LeaderParams(NamedTuple):
     origin: np.ndarray  # (3,) m
     velocity: np.ndarray  # (3,) m/s
@@ -114,13 +120,7 @@ class LeaderReference(Component):
 
     def _declare(self) -> list[Variable]:
         p = self.params
-        p0, v0, a0 = (
-            np.array(v)
-            for v in zip(
-                *(leader_reference(0.0, p["origin"], p["velocity"], p["sine_amplitude"], p["sine_frequency"], c)
-                  for c in range(3))
-            )
-        )  # fmt: skip
+        p0, v0, a0 = leader_state(0.0, p["origin"], p["velocity"], p["sine_amplitude"], p["sine_frequency"])
         return [
             var("leader_position", "output", (3,), "m", "leader position p0 (NED)", start=p0),
             var("leader_velocity", "output", (3,), "m/s", "leader velocity v0", start=v0),

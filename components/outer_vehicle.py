@@ -2,15 +2,15 @@
 
 The fleet-wide outer loops (:class:`~quadfleet.components.outer_aftntsc.OuterAftntsc`,
 :class:`~quadfleet.components.ccfc.OuterCcfc`, :class:`~quadfleet.components.ftc.OuterFtc`) compute every
-follower's command from fleet arrays, but follower j's row is meant to use only (spec §2.1, §2.3; the
-information pattern in the ``outer_aftntsc`` docstring):
+follower's command from fleet arrays, but follower j's row is meant to use only (the information pattern of
+the paper):
 
 - its own position, velocity and attitude;
 - the positions and velocities of its graph neighbours (``a_ji > 0``: local errors of spec §2.1, the
   connectivity barrier of spec §4.3 item 6);
 - the leader's p0, v0, v̇0 if it is pinned (``b_j > 0``);
-- for ``repulsion_pairs = "all"`` (sensing-based repulsion, spec §2.3) the positions and velocities of
-  every other vehicle.
+- for ``repulsion_pairs = "all"`` (sensing-based repulsion) the positions and velocities of every other
+  vehicle.
 
 :class:`VehicleOuter` is a thin adapter with exactly that information as inputs: ``position``,
 ``velocity`` (1, 3) and ``quaternion`` (1, 4) of follower j; ``neighbour_position`` /
@@ -30,23 +30,24 @@ true one: the same value up to rounding (differences of a few ulp, about 1e-15 m
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from quadfleet.components.ccfc import OuterCcfc
-from quadfleet.components.ftc import OuterFtc
+from quadfleet.components import dispatch
 from quadfleet.components.interface import Component, ParameterSpec, Variable
+from quadfleet.components.kernel import law
 from quadfleet.components.outer_aftntsc import OuterAftntsc
+from quadfleet.components.outer_ccfc import OuterCcfc
+from quadfleet.components.outer_ftc import OuterFtc
 from quadfleet.errors import ScenarioError
 
 LEADER_INPUTS = ("leader_position", "leader_velocity", "leader_acceleration")
 OWN_INPUTS = ("position", "velocity", "quaternion")
 #: fleet input -> the adapter input that carries the sensed vehicles' rows of it
 SENSED_INPUTS = {"position": "neighbour_position", "velocity": "neighbour_velocity"}
-#: the fleet loops' optional link-state inputs (docs/faults.md). Not exposed here: the fault models are
-#: wired in the fleet layout only (``cosim.builder.build_system``), so the private fleet instance keeps
-#: their start value 1 (the fixed graph) and the adapter's ports stay the information pattern above.
+#: the fleet loops' optional link-state inputs. Not exposed here: the fault models are wired in the fleet
+#: layout only, so the private fleet instance keeps their start value 1 (the fixed graph)
 LINK_INPUTS = ("link_active", "leader_link_active")
 
 VEHICLE_PARAMETER = ParameterSpec(
@@ -57,7 +58,7 @@ VEHICLE_PARAMETER = ParameterSpec(
 def sensed_vehicles(adjacency: np.ndarray, vehicle: int, repulsion_pairs: str) -> list[int]:
     """The other vehicles (1-based, ascending) whose position and velocity follower ``vehicle`` receives.
 
-    Its graph neighbours (``a_ji > 0``), or every other vehicle for all-pairs repulsion (spec §2.3).
+    Its graph neighbours (``a_ji > 0``), or every other vehicle for all-pairs (sensing-based) repulsion.
     """
     n = len(adjacency)
     j = vehicle - 1
@@ -66,15 +67,73 @@ def sensed_vehicles(adjacency: np.ndarray, vehicle: int, repulsion_pairs: str) -
     return [int(i) + 1 for i in np.flatnonzero(np.asarray(adjacency)[j] > 0.0) if i != j]
 
 
+class VehicleParams(NamedTuple):
+    sensed: np.ndarray  # int64 (M,) 0-based rows of the sensed vehicles
+
+
+class VehicleInputs(NamedTuple):
+    neighbour_position: np.ndarray  # (M, 3) ((0, 3) when nobody is sensed)
+    neighbour_velocity: np.ndarray
+
+
+class VehicleWork(NamedTuple):
+    fleet: Any  # the private fleet-wide instance's kernel data (computing row j only)
+
+
+class VehicleState(NamedTuple):
+    fleet: Any  # its state
+
+
+class Nothing(NamedTuple):
+    pass
+
+
+class VehicleData(NamedTuple):
+    params: VehicleParams
+    state: VehicleState
+    inputs: VehicleInputs
+    outputs: Nothing
+    work: VehicleWork
+
+
+@law
+def scatter_sensed(d: VehicleData) -> None:
+    """The sensed vehicles' positions and velocities into their rows of the fleet instance's inputs."""
+    fin = d.work.fleet.inputs
+    for m in range(d.params.sensed.shape[0]):
+        i = d.params.sensed[m]
+        for c in range(3):
+            fin.position[i, c] = d.inputs.neighbour_position[m, c]
+            fin.velocity[i, c] = d.inputs.neighbour_velocity[m, c]
+
+
+@law
+def vehicle_initialize(d: VehicleData, t0: float) -> int:
+    scatter_sensed(d)
+    return dispatch.initialize(d.work.fleet, t0)
+
+
+@law
+def vehicle_step(d: VehicleData, t: float, h: float) -> int:
+    scatter_sensed(d)
+    return dispatch.step(d.work.fleet, t, h)
+
+
+dispatch.register(VehicleData, vehicle_initialize, vehicle_step)
+
+
 class VehicleOuter(Component):
     """Outer loop of follower ``vehicle`` over the fleet-wide law ``FLEET_CLASS`` (see the module docstring).
 
     Parameters: every parameter of ``FLEET_CLASS`` (fleet-sized, as for the fleet layout) plus ``vehicle``.
     Inputs: ``position``, ``velocity`` (1, 3), ``quaternion`` (1, 4); ``neighbour_position``,
     ``neighbour_velocity`` (M, 3) for :func:`sensed_vehicles` (absent if M = 0); ``leader_position``,
-    ``leader_velocity``, ``leader_acceleration`` (3,) only if the follower is pinned (the fleet loops'
-    optional link inputs are not exposed: :data:`LINK_INPUTS`). Outputs: those of
+    ``leader_velocity``, ``leader_acceleration`` (3,) only if the follower is pinned. Outputs: those of
     ``FLEET_CLASS``, row j, shape (1, ...).
+
+    The private instance computes row j only; the follower's own inputs and its outputs are views of row j
+    of the instance's ports (no copies), the leader inputs its leader ports, and the kernel copies the
+    sensed vehicles' rows in before each step.
     """
 
     FLEET_CLASS: ClassVar[type[Component]] = OuterAftntsc
@@ -82,18 +141,16 @@ class VehicleOuter(Component):
     FEEDTHROUGH = True
     OUTPUTS_AT = "start"
     PARAMETERS = OuterAftntsc.PARAMETERS + (VEHICLE_PARAMETER,)
-    STATE = ("_fleet",)
-
-    # --- instantiation ------------------------------------------------------------------------------
-    def _fleet_parameters(self) -> dict[str, Any]:
-        return {k: v for k, v in self.params.items() if k != "vehicle"}
 
     def _validate_parameters(self) -> None:
         n, j = self.params["n_agents"], self.params["vehicle"]
         if j > n:
             raise ScenarioError(f"{self.name}.vehicle", j, f"must be <= n_agents = {n}")
-        # the fleet-wide instance validates everything else, naming <name>.<field>
-        self._fleet = self.FLEET_CLASS(self.name, self._fleet_parameters())
+        # the fleet-wide instance validates everything else, naming <name>.<field>; it computes row j only
+        fleet = self.FLEET_CLASS.__new__(self.FLEET_CLASS)
+        fleet.rows = (j - 1, j)
+        fleet.__init__(self.name, {k: v for k, v in self.params.items() if k != "vehicle"})
+        self._fleet = fleet
 
     def _declare(self) -> list[Variable]:
         fleet = self._fleet
@@ -123,34 +180,27 @@ class VehicleOuter(Component):
                 variables.append(_row_variable(v, j, "follower j's"))
         return variables
 
-    # --- lifecycle ----------------------------------------------------------------------------------
-    def _scatter(self) -> None:
-        """Copy this follower's inputs into the rows of the fleet-wide instance's inputs they stand for."""
-        fin, inp, j, sensed = self._fleet.inputs, self.inputs, self._row, self._sensed
-        for name in OWN_INPUTS:
-            fin[name][j] = inp[name][0]
-        if len(sensed):
-            fin["position"][sensed] = inp["neighbour_position"]
-            fin["velocity"][sensed] = inp["neighbour_velocity"]
-        if self._pinned:
-            for name in LEADER_INPUTS:
-                fin[name][...] = inp[name]
+    def _build(self) -> VehicleData:
+        fleet, j = self._fleet, self._row
+        fin, fout = fleet.inputs, fleet.outputs
+        for name in list(self.inputs):  # the own and leader inputs are the instance's rows / ports
+            if name in OWN_INPUTS:
+                fin[name][j] = self.inputs[name][0]
+                self.inputs[name] = fin[name][j : j + 1]
+            elif name in LEADER_INPUTS:
+                fin[name][...] = self.inputs[name]
+                self.inputs[name] = fin[name]
+        for name in list(self.outputs):
+            self.outputs[name] = fout[name][j : j + 1]
+        empty = np.zeros((0, 3))
+        inputs = VehicleInputs(
+            self.inputs.get("neighbour_position", empty), self.inputs.get("neighbour_velocity", empty)
+        )
+        data = fleet.kernel_data
+        return VehicleData(VehicleParams(self._sensed), VehicleState(data.state), inputs, Nothing(), VehicleWork(data))
 
-    def _publish(self) -> None:
-        fout, j = self._fleet.outputs, self._row
-        for name, out in self.outputs.items():
-            out[0] = fout[name][j]
-
-    def _initialize(self, t0: float) -> None:
-        self._scatter()
-        self._fleet.enter_initialization_mode(t0)
-        self._fleet.exit_initialization_mode()
-        self._publish()
-
-    def _step(self, t: float, h: float) -> None:
-        self._scatter()
-        self._fleet.do_step(t, h)
-        self._publish()
+    def _failure(self, status: int, t: float, h: float) -> Exception:
+        return self._fleet.failure(status, t, h)
 
 
 def _row_variable(v: Variable, j: int, what: str) -> Variable:

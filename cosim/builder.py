@@ -6,24 +6,17 @@ feed which inputs. The wiring is the co-simulation port contract of docs/archite
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 import numpy as np
 
+from quadfleet.components import registry
 from quadfleet.components.interface import Component
 from quadfleet.cosim.fault_wiring import active_fault_models, add_fault_models
 from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.errors import ScenarioError
 from quadfleet.fmus.adapter import plain_value
 from quadfleet.scenarios.schema import adjacency_matrix, pinning_vector
-
-# method -> (outer class path, inner class path)
-METHOD_CLASSES = {
-    "aftntsc": ("quadfleet.components.outer_aftntsc:OuterAftntsc", "quadfleet.components.inner_aftntsc:InnerAftntsc"),
-    "ccfc": ("quadfleet.components.outer_ccfc:OuterCcfc", "quadfleet.components.ccfc:InnerPd"),
-    "ftc": ("quadfleet.components.outer_ftc:OuterFtc", "quadfleet.components.ftc:InnerFtc"),
-}
 
 # outputs of the controllers that are exchanged with other components; every other output is an internal
 EXCHANGED = {
@@ -32,14 +25,10 @@ EXCHANGED = {
 }
 
 
-def load_class(path: str) -> type[Component]:
-    module, name = path.split(":")
-    return getattr(importlib.import_module(module), name)
-
-
 def controller_classes(method: str) -> tuple[type[Component], type[Component]]:
-    outer, inner = METHOD_CLASSES[method]
-    return load_class(outer), load_class(inner)
+    """The outer and inner loop classes of ``method`` (``components.registry``)."""
+    m = registry.method(method)
+    return registry.load_class(m.outer), registry.load_class(m.inner)
 
 
 def plant_parameters(sc: dict) -> dict[str, Any]:
@@ -107,12 +96,6 @@ def _gains(sc: dict, method: str, loop: str) -> dict[str, Any]:
 
 
 # --- backends: native class or exported FMU, per component ------------------------------------------------
-#: method -> FMU export names (``quadfleet.fmus.build.COMPONENTS``) of its outer and inner loop
-METHOD_FMUS = {
-    "aftntsc": ("outer_aftntsc", "inner_aftntsc"),
-    "ccfc": ("outer_ccfc", "inner_pd"),
-    "ftc": ("outer_ftc", "inner_ftc"),
-}
 
 
 def backend_of(sc: dict, role: str) -> str:
@@ -127,8 +110,8 @@ def fmu_export_name(sc: dict, role: str) -> str:
     """The ``quadfleet.fmus.build.COMPONENTS`` name of the component that plays ``role``."""
     if role in ("plant", "leader"):
         return role
-    outer, inner = METHOD_FMUS[sc["method"]]
-    return outer if role == "outer" else inner
+    m = registry.method(sc["method"])
+    return m.outer_export if role == "outer" else m.inner_export
 
 
 def fmu_path(
@@ -200,7 +183,7 @@ def make_controllers(sc: dict, memo: dict | None = None) -> tuple[Component, Com
     """Instantiate the active method's outer and inner loop (gain errors name ``outer.<gain>``)."""
     method = sc["method"]
     outer_cls, inner_cls = controller_classes(method)
-    outer_fmu, inner_fmu = METHOD_FMUS[method]
+    outer_fmu, inner_fmu = registry.method(method).outer_export, registry.method(method).inner_export
     outer_params = {**outer_shared_parameters(sc), **_gains(sc, method, "outer")}
     inner_params = {**inner_shared_parameters(sc), **_gains(sc, method, "inner")}
     outer = instantiate("outer", outer_cls, outer_fmu, outer_params, backend_of(sc, "outer"), memo)
@@ -282,12 +265,6 @@ def build_system(sc: dict) -> SystemDescription:
 
 
 # --- the per-vehicle layout ---------------------------------------------------------------------------------
-#: method -> the per-vehicle outer-loop adapter (``components/outer_vehicle.py``)
-VEHICLE_OUTER_CLASSES = {
-    "aftntsc": "quadfleet.components.outer_vehicle:VehicleOuterAftntsc",
-    "ccfc": "quadfleet.components.outer_vehicle:VehicleOuterCcfc",
-    "ftc": "quadfleet.components.outer_vehicle:VehicleOuterFtc",
-}
 #: plant parameters with one row per follower (sliced to follower j's row in the per-vehicle layout)
 PLANT_PER_VEHICLE = (
     "mass",
@@ -363,9 +340,9 @@ def build_per_vehicle_system(sc: dict) -> SystemDescription:
     adapter has no FMU export: ``outer.backend`` must be native; plants, inner loops and the leader may be
     FMUs (one export of N = 1, shared by the followers).
     """
+    from quadfleet.components.fleet_view import FleetView
     from quadfleet.components.outer_vehicle import sensed_vehicles
     from quadfleet.components.plant import QuadrotorPlant
-    from quadfleet.cosim.fleet_view import FleetView
     from quadfleet.errors import ScenarioError
 
     method = sc["method"]
@@ -377,9 +354,9 @@ def build_per_vehicle_system(sc: dict) -> SystemDescription:
         )
     n = len(sc["fleet"]["initial_position"])
     shared = outer_shared_parameters(sc)
-    outer_cls = load_class(VEHICLE_OUTER_CLASSES[method])
+    outer_cls = registry.load_class(registry.method(method).vehicle_outer)
     inner_cls = controller_classes(method)[1]
-    inner_fmu = METHOD_FMUS[method][1]
+    inner_fmu = registry.method(method).inner_export
     memo: dict = {}
     made: list[Component] = []
     comps: dict[str, Component] = {}

@@ -101,6 +101,12 @@ def staging_plan(log: RunLog, components: dict, rates: dict[str, int], every: di
     )
 
 
+def stage_message(recording: steploop.Recording, topic: int, t: float) -> bool:
+    """Stage one row of topic ``topic`` (its sources' current values, labelled ``t``) outside the step loop;
+    True when a table is full (write the tables before the next row)."""
+    return bool(steploop.stage_row(recording, topic, t))
+
+
 def write_tables(log: RunLog, recording: steploop.Recording) -> steploop.Recording:
     """Write the staged rows; the recording to go on with (the other table set with the writer thread)."""
     table_set = log.write_staged(recording.counts)

@@ -289,7 +289,7 @@ def write_ssp(
     tables and the FMUs' must agree (as for a native component and its export). Components without an
     FMU must be :class:`~quadfleet.cosim.fleet_view.FleetView` logging views (left out).
     """
-    from quadfleet.cosim.fleet_view import FleetView
+    from quadfleet.components.fleet_view import FleetView
 
     names = []
     for cname in system.order:

@@ -131,14 +131,19 @@ def load_component_class(resources: str, target: str) -> tuple[type, Any]:
         if not origin.startswith(root + os.sep):
             raise ImportError(f"the bundled quadfleet package was not found in {root} (got {origin or 'nothing'})")
         errors = importlib.import_module("quadfleet.errors")
-        jit = importlib.import_module("quadfleet.components.jit")
-        kernels = os.path.join(root, "quadfleet", "components", "jit_kernels.py")
-        if persistent and os.path.isfile(kernels):
-            # quadfleet's persistent extraction: the bundled kernels, whose numba cache stays next to them
-            jit.use_kernel_file(kernels, f"_quadfleet_fmu_kernels_{key[0][:16]}")
-        else:  # a fresh extraction folder, where a kernel cache would never be found again: numpy
-            jit.use_numpy_path()
-        cls = getattr(importlib.import_module(module_name), class_name)
+        # quadfleet's persistent extraction keeps the compiled laws' cache from run to run; a fresh
+        # extraction folder (another tool's) would compile them in every process: the numpy path there
+        # (the bundled package reads QUADFLEET_NUMBA once, when its laws are imported)
+        setting = os.environ.get("QUADFLEET_NUMBA")
+        if not persistent:
+            os.environ["QUADFLEET_NUMBA"] = "0"
+        try:
+            cls = getattr(importlib.import_module(module_name), class_name)
+        finally:
+            if setting is None:
+                os.environ.pop("QUADFLEET_NUMBA", None)
+            else:
+                os.environ["QUADFLEET_NUMBA"] = setting
     finally:
         sys.path.remove(root)
         for name in [n for n in sys.modules if _ours(n)]:

@@ -33,20 +33,12 @@ import numpy as np
 
 import quadfleet
 import quadfleet.components
+from quadfleet.components import registry
 from quadfleet.errors import ScenarioError
 from quadfleet.fmus import adapter
 
-#: component name -> "module:Class" (the classes the CLI and the builder know).
-COMPONENTS: dict[str, str] = {
-    "plant": "quadfleet.components.plant:QuadrotorPlant",
-    "leader": "quadfleet.components.leader:LeaderReference",
-    "outer_aftntsc": "quadfleet.components.outer_aftntsc:OuterAftntsc",
-    "inner_aftntsc": "quadfleet.components.inner_aftntsc:InnerAftntsc",
-    "outer_ccfc": "quadfleet.components.outer_ccfc:OuterCcfc",
-    "inner_pd": "quadfleet.components.ccfc:InnerPd",
-    "outer_ftc": "quadfleet.components.outer_ftc:OuterFtc",
-    "inner_ftc": "quadfleet.components.ftc:InnerFtc",
-}
+#: component name -> "module:Class" (the registry's exportable components)
+COMPONENTS: dict[str, str] = registry.COMPONENTS
 STRUCTURAL = ("n_agents", "actuation")
 FMI_VERSIONS = (2, 3)
 ACTUATIONS = ("force", "thrust")
@@ -54,17 +46,8 @@ _HERE = Path(__file__).resolve().parent
 _SLAVES = {2: _HERE / "slave2.py", 3: _HERE / "slave3.py"}
 
 
-def role_of(component: str) -> str:
-    """The system role (instance name) a component plays: plant, leader, outer or inner."""
-    return component.split("_", 1)[0]
-
-
-def component_class(component: str) -> type:
-    """The Component subclass exported as ``component`` (ScenarioError for an unknown name)."""
-    if component not in COMPONENTS:
-        raise ScenarioError("component", component, f"must be one of {', '.join(COMPONENTS)}")
-    module, name = COMPONENTS[component].split(":")
-    return getattr(importlib.import_module(module), name)
+role_of = registry.role_of
+component_class = registry.component_class
 
 
 def unavailable_components() -> dict[str, str]:

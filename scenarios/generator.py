@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from quadfleet.components.leader import leader_reference
+from quadfleet.components.leader import leader_state
 from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.loader import load_scenario
 from quadfleet.scenarios.schema import validate
@@ -160,7 +160,7 @@ def place_obstacles(
     times = duration * (np.arange(count) + 1.0) / (count + 1.0)
     centers = []
     for k, t in enumerate(times):
-        p0 = leader_reference(
+        p0 = leader_state(
             float(t),
             origin,
             np.asarray(leader["velocity"], dtype=float),
@@ -252,7 +252,7 @@ def grid_scenario(
     norm = np.sqrt(np.sum(direction * direction, axis=1, keepdims=True))
     direction = direction / np.where(norm > 0.0, norm, 1.0)
     radius = perturbation * rng.random(n) ** (1.0 / 3.0)
-    p0 = leader_reference(
+    p0 = leader_state(
         0.0,
         np.asarray(leader["origin"], dtype=float),
         np.asarray(leader["velocity"], dtype=float),

@@ -15,10 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from quadfleet.components.outer_common import LINK_FAILURE_MODES
+from quadfleet.components import registry
+from quadfleet.components.outer import LINK_FAILURE_MODES
 from quadfleet.errors import ScenarioError
 
-METHODS = ("aftntsc", "ccfc", "ftc")
+METHODS = tuple(registry.METHODS)
 ACTUATIONS = ("force", "thrust")
 SCHEMES = ("gauss-seidel", "jacobi")
 COMPONENT_ROLES = ("leader", "outer", "inner", "plant")

@@ -21,6 +21,7 @@ import pytest
 from helpers.log_compare import compare_topic, topics
 
 from quadfleet.components.ccfc import OuterCcfc
+from quadfleet.components.fleet_view import FleetView
 from quadfleet.components.ftc import OuterFtc
 from quadfleet.components.outer_aftntsc import OuterAftntsc
 from quadfleet.components.outer_common import ring_adjacency
@@ -32,7 +33,6 @@ from quadfleet.components.outer_vehicle import (
 )
 from quadfleet.components.plant import PAPER_INITIAL_POSITIONS
 from quadfleet.cosim.builder import build_system, resolved_scenario
-from quadfleet.cosim.fleet_view import FleetView
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError

@@ -1,4 +1,4 @@
-"""Write a quadfleet run log from given arrays, through the real log writer (``cosim.mcap_log.RunLog``).
+"""Write a quadfleet run log from given arrays, through the real log writer (``runlog.recorder.RunLog``).
 
 For logs with known answers (the analysis tests: closed-form trajectories, planted minima) and for
 turning trajectories computed elsewhere into logs that ``quadfleet analyze`` and ``quadfleet plot``
@@ -61,6 +61,7 @@ def write_log(
     ``status`` and ``reason`` go into the final ``run`` metadata (t_end = the last sample time). A log
     whose writer never finished is made by cutting such a file (the ``run`` record is near its end).
     """
+    from quadfleet.cosim.recording import stage_message, staging_plan, write_tables
     from quadfleet.runlog.recorder import RunLog
     from quadfleet.scenarios.loader import dumps
 
@@ -74,6 +75,7 @@ def write_log(
                 raise ValueError(f"topic '{name}' field '{k}' has {len(v)} samples, t has {len(t)}")
         comps[name] = RecordedComponent(name, topic.fields)
         log.add_component(comps[name])
+    recording = staging_plan(log, comps, dict.fromkeys(comps, 1), {"signals": 1, "vehicles": 1})
     order = []
     for rank, topic in enumerate(topics.values()):
         t = np.asarray(topic.t, dtype=float)
@@ -89,8 +91,8 @@ def write_log(
         comp, k = comps[name], int(row["k"])
         for field, values in topics[name].fields.items():
             comp.outputs[field][...] = values[k]
-        log.log_signals(name, float(row["t"]))
-        log.end_step()
+        if stage_message(recording, int(row["rank"]), float(row["t"])):
+            recording = write_tables(log, recording)
         t_last = float(row["t"])
     for e in pending:
         log.event(*e)

@@ -11,16 +11,56 @@ It is not a model component: it has no inputs and no parameters, and it reads it
 directly (not through connections), because it must show them exactly as they are after the sources
 stepped, under Gauss-Seidel and Jacobi alike (a Jacobi input would be one communication step old). The
 builder schedules it right after its sources, at their rate; it refreshes on
-``exit_initialization_mode`` and on every ``do_step`` (one ``np.concatenate`` per output).
+``exit_initialization_mode`` and on every ``do_step`` (a copy of every source row).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from quadfleet.components.interface import Component, Variable
+from quadfleet.components import dispatch
+from quadfleet.components.interface import Component, Variable, _port_buffers
+from quadfleet.components.kernel import law
+
+
+class Nothing(NamedTuple):
+    pass
+
+
+class FleetViewWork(NamedTuple):
+    destinations: tuple  # 1-D float64 views of the stacked outputs' rows
+    sources: tuple  # the sources' output rows, as 1-D float64 views (int64 as their bits)
+
+
+class FleetViewData(NamedTuple):
+    params: Nothing
+    state: Nothing
+    inputs: Nothing
+    outputs: Nothing
+    work: FleetViewWork
+
+
+@law
+def refresh(d: FleetViewData, t: float, h: float) -> int:
+    """Copy every source row into the stacked outputs."""
+    w = d.work
+    for i in range(len(w.destinations)):
+        w.destinations[i][:] = w.sources[i]
+    return 0
+
+
+@law
+def refresh_at_start(d: FleetViewData, t0: float) -> int:
+    return refresh(d, t0, 0.0)
+
+
+dispatch.register(FleetViewData, refresh_at_start, refresh)
+
+
+def _words(a: np.ndarray) -> np.ndarray:
+    return a.reshape(-1).view(np.float64)
 
 
 class FleetView(Component):
@@ -30,8 +70,6 @@ class FleetView(Component):
     the per-vehicle components in follower order. ``params`` holds the first source's parameters (for the
     resolved scenario's gain tables); ``sources`` the components themselves.
     """
-
-    STATE = ()
 
     def __init__(self, name: str, sources: list[Component]):  # noqa: D107 - no parameters to validate
         if not sources:
@@ -44,36 +82,35 @@ class FleetView(Component):
         self.FEEDTHROUGH = getattr(first, "FEEDTHROUGH", True)
         self.OUTPUTS_AT = getattr(first, "OUTPUTS_AT", "start")
         variables = []
-        self.outputs: dict[str, np.ndarray] = {}
-        self._gathers: list[tuple[np.ndarray, list[np.ndarray]]] = []
         for v in first.variables:
             if v.causality != "output":
                 continue
             parts = [src.outputs[v.name] for src in self.sources]
             shapes = {p.shape[1:] for p in parts}
-            if len(shapes) != 1 or not v.shape:
+            if len(shapes) != 1 or not v.shape or np.dtype(v.dtype).itemsize != 8:
                 raise ValueError(f"FleetView {name}: output {v.name} differs in shape between the sources")
             shape = (sum(p.shape[0] for p in parts), *v.shape[1:])
             variables.append(Variable(v.name, "output", v.variability, shape, v.unit, None, v.description, v.dtype))
-            buf = np.concatenate(parts, axis=0)
-            self.outputs[v.name] = buf
-            self._gathers.append((buf, parts))
         self.variables = tuple(variables)
         self._by_name = {v.name: v for v in self.variables}
         self.inputs: dict[str, np.ndarray] = {}
+        self.outputs = _port_buffers(list(self.variables))
+        destinations, rows = [], []
+        for v in self.variables:
+            at = 0
+            for src in self.sources:
+                part = src.outputs[v.name]
+                destinations.append(_words(self.outputs[v.name][at : at + part.shape[0]]))
+                if not part.flags.c_contiguous:
+                    raise ValueError(f"FleetView {name}: output {v.name} of {src.name} is not contiguous")
+                rows.append(_words(part))
+                at += part.shape[0]
         self.time = 0.0
         self._phase = "instantiated"
+        self.kernel_data = FleetViewData(Nothing(), Nothing(), Nothing(), Nothing(),
+                                         FleetViewWork(tuple(destinations), tuple(rows)))  # fmt: skip
+        self._kernel_fns = dispatch.kernels_of(self.kernel_data)
+        self._entry = None
 
     def _declare(self) -> list[Variable]:  # pragma: no cover - the table is built in __init__
         return list(self.variables)
-
-    def refresh(self) -> None:
-        """Copy every source's current outputs into the stacked arrays."""
-        for buf, parts in self._gathers:
-            np.concatenate(parts, axis=0, out=buf)
-
-    def _initialize(self, t0: float) -> None:
-        self.refresh()
-
-    def _step(self, t: float, h: float) -> None:
-        self.refresh()
