@@ -143,6 +143,12 @@ if COMPILED:
         return (np.sign(a[0]), np.sign(a[1]), np.sign(a[2]))
 
     @inline_law
+    def sig3(a, p):
+        """``sig(a)^p = sgn(a) |a|^p`` component-wise (0 at 0)."""
+        return (np.copysign(np.abs(a[0]) ** p, a[0]), np.copysign(np.abs(a[1]) ** p, a[1]),
+                np.copysign(np.abs(a[2]) ** p, a[2]))  # fmt: skip
+
+    @inline_law
     def map3(f, a, params):
         """``f(a_c, params)`` for each component c: a law of one value applied to a vector.
 
@@ -154,13 +160,16 @@ if COMPILED:
 
 else:
     _add_reduce = np.add.reduce
-    _P1 = np.array([1, 2, 0])  # (a x b)_k = a_{k+1} b_{k+2} - a_{k+2} b_{k+1}
-    _P2 = np.array([2, 0, 1])
+    # (a x b)_k = a_{k+1} b_{k+2} - a_{k+2} b_{k+1}: the six products in one take and one multiply
+    _CROSS_A = np.array([1, 2, 0, 2, 0, 1])
+    _CROSS_B = np.array([2, 0, 1, 1, 2, 0])
 
     def vector(x, y, z) -> np.ndarray:
         """The 3-vector (x, y, z) of element values, a (3, n) array ((3, 1) for plain numbers)."""
-        shape = np.broadcast_shapes(np.shape(x), np.shape(y), np.shape(z)) or (1,)
-        v = np.empty((3, *shape))
+        shape = np.shape(x)
+        if shape != np.shape(y) or shape != np.shape(z):  # (np.broadcast_shapes costs as much as the rest)
+            shape = np.broadcast_shapes(shape, np.shape(y), np.shape(z))
+        v = np.empty((3, *(shape or (1,))))
         v[0], v[1], v[2] = x, y, z
         return v
 
@@ -203,7 +212,10 @@ else:
     def quat(v, s) -> np.ndarray:
         """The quaternion ``[v; s]``, (4, n)."""
         v = np.asarray(v)
-        Q = np.empty((4, *np.broadcast_shapes(v.shape[1:], np.shape(s))))
+        shape = v.shape[1:]
+        if np.shape(s) not in ((), shape):
+            shape = np.broadcast_shapes(shape, np.shape(s))
+        Q = np.empty((4, *shape))
         Q[:3] = v
         Q[3] = s
         return Q
@@ -242,12 +254,16 @@ else:
 
     def cross3(a, b) -> np.ndarray:
         """a x b."""
-        a, b = np.asarray(a), np.asarray(b)
-        return np.take(a, _P1, 0) * np.take(b, _P2, 0) - np.take(a, _P2, 0) * np.take(b, _P1, 0)
+        p = np.asarray(a).take(_CROSS_A, 0) * np.asarray(b).take(_CROSS_B, 0)
+        return p[:3] - p[3:]
 
     def sign3(a) -> np.ndarray:
         """sgn(a) component-wise (0 at 0)."""
         return np.sign(a)
+
+    def sig3(a, p) -> np.ndarray:
+        """``sig(a)^p = sgn(a) |a|^p`` component-wise (0 at 0)."""
+        return np.copysign(np.abs(a) ** p, a)
 
     def map3(f, a, params):
         """``f(a_c, params)`` for each component c, here on all components at once."""
