@@ -10,6 +10,7 @@
                               ``rho`` (eq. 27, 68);
 * :func:`dual_layer_step`     one forward-Euler step of the dual-layer adaptive gain (eq. 20-22, 61-63);
 * :func:`phi_times_dphi`      the bounded product ``phi phi'`` of the singular strip's on-manifold term;
+* :func:`strip_terms`         the per-axis substitutions of the singular-strip option (S) (eq. 26-28);
 * :func:`settling_time_fixed_time` the closed-form settling time of ``x_dot = -a sig(x)^p - b sig(x)^q``
                               (Lemma 1), for the analytic checks.
 
@@ -84,6 +85,28 @@ def phi_times_dphi(y):
     """
     ay = np.abs(y)
     return np.sign(y) * (2.0 * (1.0 + y * y) * (1.0 + 4.0 * ay * np.arctan(ay)))
+
+
+@law
+def strip_terms(y, y_dot, rho, dphi, reach, push, iota: float, strip_epsilon: float, strip_nu: float):
+    """The singular-strip option (S) on one axis: ``(singular, reach, in_strip, off)``.
+
+    The singular term ``iota phi'(y) y_dot`` and the reaching term ``reach`` of the control law are
+    replaced inside the strip ``|y| < strip_epsilon`` (``in_strip``, with the exact ``phi``):
+
+    * off the manifold, ``|rho| > strip_nu`` (``off``): singular ``0``, reach ``-push sgn(y_dot)``, so that
+      the law drives ``y_ddot = push sgn(y_dot)`` (plus the unknown) and ``y`` crosses the strip;
+    * on the manifold: singular ``-iota^2 phi(y) phi'(y)`` (its bounded value on ``y_dot = -iota phi``,
+      :func:`phi_times_dphi`), the nominal reach;
+    * outside the strip the nominal terms (``dphi``, infinite at ``y = 0``, is used only there).
+
+    ``push`` is the switching gain of the push (an element value); ``iota`` the gain of ``phi`` in ``rho``.
+    """
+    in_strip = np.abs(y) < strip_epsilon
+    off = np.logical_and(in_strip, np.abs(rho) > strip_nu)
+    on_manifold = select(off, 0.0, (-iota * iota) * phi_times_dphi(y))
+    singular = select(in_strip, on_manifold, (iota * dphi) * y_dot)
+    return singular, select(off, -push * np.sign(y_dot), reach), in_strip, off
 
 
 @law
