@@ -1,4 +1,4 @@
-"""Tests of the Mode C command shaper and the shared attitude-tracking helpers (spec §2.10, §1.2)."""
+"""Tests of the Mode C command shaper (spec §2.10, §1.2); the inner-loop helpers are in tests/test_attitude.py."""
 
 import copy
 
@@ -222,43 +222,3 @@ def test_bad_shaper_settings():
         ac.AttitudeCommandShaper(2, 1.0, MG, tilt_max_deg=90.0)
     with pytest.raises(ValueError):
         ac.AttitudeCommandShaper(2, 1.0, MG, filter_omega=0.0)
-
-
-# --- shared inner-loop helpers -------------------------------------------------------------------------------
-def test_tracking_terms_and_rigid_body_torque():
-    Qd, Q = random_unit(4), random_unit(4)
-    w, wd, wdd = RNG.normal(size=(3, 4, 3))
-    Qe, we, ff = ac.attitude_tracking_terms(Qd, Q, w, wd, wdd)
-    R = quaternion.rotation(Qe)
-    Rwd = np.einsum("nij,nj->ni", R, wd)
-    np.testing.assert_allclose(Qe, quaternion.error(Qd, Q), atol=1e-15)
-    np.testing.assert_allclose(we, w - Rwd, atol=1e-14)
-    np.testing.assert_allclose(ff, np.einsum("nij,nj->ni", R, wdd) - np.cross(w - Rwd, Rwd), atol=1e-14)
-    zero = np.zeros_like(wd)
-    Qe0, we0, ff0 = ac.attitude_tracking_terms(Qd, Q, w, zero, zero)  # Mode D shortcut
-    np.testing.assert_array_equal(Qe0, Qe)
-    np.testing.assert_array_equal(we0, w)
-    np.testing.assert_array_equal(ff0, 0.0)
-    J = np.array([[0.039, 0.039, 0.12]] * 4)
-    acc = RNG.normal(size=(4, 3))
-    G = ac.rigid_body_torque(J, w, acc)
-    np.testing.assert_allclose((G - np.cross(w, J * w)) / J, acc, atol=1e-13)  # plant eq. 1 gives w_dot = acc
-
-
-def test_error_rate_feedforward_by_finite_differences():
-    # along Q(t) with w(t) and Qd(t) with wd(t): d/dt w~ = w_dot - ff, so w_dot = u + ff gives w~_dot = u
-    h = 1e-6
-    Q0, Qd0 = random_unit(3), random_unit(3)
-    w, wd = RNG.normal(size=(2, 3, 3))
-    w_dot, wd_dot = RNG.normal(size=(2, 3, 3))
-
-    def state(t):
-        Q = quaternion.normalize(Q0 + t * quaternion.derivative(Q0, w))
-        Qd = quaternion.normalize(Qd0 + t * quaternion.derivative(Qd0, wd))
-        return Q, Qd, w + t * w_dot, wd + t * wd_dot
-
-    Q, Qd, w_, wd_ = state(0.0)
-    _, we0, ff = ac.attitude_tracking_terms(Qd, Q, w_, wd_, wd_dot)
-    _, wep, _ = ac.attitude_tracking_terms(*state(h)[1::-1], *state(h)[2:], wd_dot)
-    _, wem, _ = ac.attitude_tracking_terms(*state(-h)[1::-1], *state(-h)[2:], wd_dot)
-    np.testing.assert_allclose((wep - wem) / (2 * h), w_dot - ff, atol=1e-6)
