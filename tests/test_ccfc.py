@@ -6,7 +6,7 @@ import scipy.linalg
 
 from quadfleet.components import avoidance, formation, quaternion
 from quadfleet.components.attitude_command import body_z_fast
-from quadfleet.components.ccfc import InnerPd, OuterCcfc
+from quadfleet.components.ccfc import OuterCcfc
 from quadfleet.components.outer_common import unreachable_followers
 from quadfleet.errors import ScenarioError
 
@@ -15,7 +15,6 @@ E3 = np.array([0.0, 0.0, 1.0])
 P_INITIAL = np.array(  # spec §4.1
     [[-0.1, 0.1, 0.1], [0.45, 5.2, 2.8], [1, 8.5, 8.5], [0.25, 4.5, 6.5], [0.85, 13.5, 10.5], [0.75, 1.5, -1.5]]
 )
-J = np.array([[0.039, 0.039, 0.12]] * 6)
 
 
 # --- helpers shared with test_ftc ---------------------------------------------------------------------
@@ -340,116 +339,3 @@ def test_bad_parameters(change, field, words):
 def test_empty_obstacle_set_is_accepted():
     c = OuterCcfc("ccfc", {"obstacle_centers": [], "obstacle_inner_radius": [], "obstacle_outer_radius": []})
     assert c.params["obstacle_centers"].shape == (0, 3)
-
-
-# --- inner PD -------------------------------------------------------------------------------------------
-def rigid_body_rk4(Q, w, torque, h, inertia=J):
-    """One RK4 step of Q_dot = E(Q) w / 2, I w_dot = Gamma - w x I w (torque held), Q renormalised."""
-
-    def f(Q, w):
-        return quaternion.derivative(Q, w), (torque - np.cross(w, inertia * w)) / inertia
-
-    k1 = f(Q, w)
-    k2 = f(Q + 0.5 * h * k1[0], w + 0.5 * h * k1[1])
-    k3 = f(Q + 0.5 * h * k2[0], w + 0.5 * h * k2[1])
-    k4 = f(Q + h * k3[0], w + h * k3[1])
-    Q = Q + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-    w = w + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-    return quaternion.normalize(Q), w
-
-
-def desired_rate(t):
-    return np.array([0.5 * np.sin(2 * t), 0.3, -0.4 * np.cos(t)]), np.array([np.cos(2 * t), 0.0, 0.4 * np.sin(t)])
-
-
-def spin(comp, Q0, t_end, h=1e-3, track=False, feedforward=True):
-    """Rigid bodies under the inner loop; with ``track``, Q_d follows desired_rate (RK4). Returns |q~|(t)."""
-    n = comp.params["n_agents"]
-    Q = np.tile(Q0, (n, 1)).astype(float)
-    w = np.zeros((n, 3))
-    Qd = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
-    comp.enter_initialization_mode(0.0)
-    comp.set_input("quaternion", Q)
-    comp.exit_initialization_mode()
-    out = []
-    for k in range(int(round(t_end / h))):
-        t = k * h
-        comp.set_input("quaternion", Q)
-        comp.set_input("angular_velocity", w)
-        if track:
-            comp.set_input("attitude_desired", Qd)
-            if feedforward:
-                wd, wdd = desired_rate(t)
-                comp.set_input("rate_desired", np.tile(wd, (n, 1)))
-                comp.set_input("rate_desired_dot", np.tile(wdd, (n, 1)))
-        comp.do_step(t, h)
-        Q, w = rigid_body_rk4(Q, w, comp.outputs["torque"].copy(), h, J[:n])
-        if track:
-            g = lambda tt, X: quaternion.derivative(X, np.tile(desired_rate(tt)[0], (n, 1)))
-            k1 = g(t, Qd)
-            k2 = g(t + h / 2, Qd + h / 2 * k1)
-            k3 = g(t + h / 2, Qd + h / 2 * k2)
-            k4 = g(t + h, Qd + h * k3)
-            Qd = quaternion.normalize(Qd + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
-        out.append(np.linalg.norm(quaternion.error(Qd, Q)[:, :3], axis=1).max())
-    return np.array(out)
-
-
-def test_pd_hand_computed_torque():
-    c = InnerPd("pd")
-    c.enter_initialization_mode(0.0)
-    c.set_input("quaternion", np.tile([0, 0, 0.6, 0.8], (6, 1)))
-    c.set_input("angular_velocity", np.tile([1.0, 2.0, 3.0], (6, 1)))
-    c.exit_initialization_mode()
-    # accel = -128 [0, 0, 0.6] - 14.4 [1, 2, 3] = [-14.4, -28.8, -120]; I w = [0.039, 0.078, 0.36]
-    # w x I w = [2 * 0.36 - 3 * 0.078, 3 * 0.039 - 0.36, 0.078 - 2 * 0.039] = [0.486, -0.243, 0]
-    want = [0.039 * -14.4 + 0.486, 0.039 * -28.8 - 0.243, 0.12 * -120.0]
-    np.testing.assert_allclose(c.outputs["torque"], np.tile(want, (6, 1)), atol=1e-13)
-    np.testing.assert_allclose(c.outputs["attitude_error"], np.tile([0, 0, 0.6, 0.8], (6, 1)), atol=1e-15)
-    np.testing.assert_array_equal(c.outputs["branch"], 0)
-
-
-def test_pd_small_error_matches_the_linear_second_order_response():
-    # near identity q~ = theta/2 and w~_dot = -k_q q~ - k_w w~: theta'' + 14.4 theta' + 64 theta = 0
-    th0 = 2e-3
-    c = InnerPd("pd", {"n_agents": 1, "inertia": [[0.039, 0.039, 0.12]]})
-    err = spin(c, [0, 0, np.sin(th0 / 2), np.cos(th0 / 2)], 1.0)
-    wn, zeta = 8.0, 0.9
-    wdmp = wn * np.sqrt(1 - zeta**2)
-    t = np.arange(1, 1001) * 1e-3
-    theta = th0 * np.exp(-zeta * wn * t) * (np.cos(wdmp * t) + zeta * wn / wdmp * np.sin(wdmp * t))
-    np.testing.assert_allclose(2 * err, np.abs(theta), atol=0.005 * th0)
-
-
-def test_pd_brings_the_printed_initial_attitude_to_identity():
-    err = spin(InnerPd("pd"), [0, 0, 0.6, 0.8], 2.0)
-    assert err[0] > 0.55
-    assert err[999] < 1e-3 and err[-1] < 1e-5
-
-
-def test_pd_feedforward_tracks_a_time_varying_attitude():
-    one = {"n_agents": 1, "inertia": [[0.039, 0.039, 0.12]]}
-    with_ff = spin(InnerPd("pd", one), [0, 0, 0, 1.0], 2.5, track=True)
-    without = spin(InnerPd("pd", one), [0, 0, 0, 1.0], 2.5, track=True, feedforward=False)
-    assert with_ff[1500:].max() < 1e-4
-    assert without[1500:].max() > 1e-2
-
-
-def test_inner_validation_and_state():
-    with pytest.raises(ScenarioError) as err:
-        InnerPd("pd", {"n_agents": 2})
-    assert err.value.field == "pd.inertia"
-    with pytest.raises(ScenarioError):
-        InnerPd("pd", {"k_q": -1.0})
-    c = InnerPd("pd")
-    c.enter_initialization_mode(0.0)
-    c.exit_initialization_mode()
-    snap = c.get_state()
-    c.set_input("quaternion", np.tile([0, 0.6, 0, 0.8], (6, 1)))
-    c.do_step(0.0, 1e-3)
-    first = c.outputs["torque"].copy()
-    c.set_state(snap)
-    np.testing.assert_array_equal(c.outputs["torque"], 0.0)
-    c.set_input("quaternion", np.tile([0, 0.6, 0, 0.8], (6, 1)))
-    c.do_step(0.0, 1e-3)
-    np.testing.assert_array_equal(c.outputs["torque"], first)

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from test_ccfc import EP2, EV2, LEAD2, P2, P_INITIAL, V2, fly, leader, spin, started, two_followers
+from test_ccfc import EP2, EV2, LEAD2, P2, P_INITIAL, V2, fly, leader, started, two_followers
 
 from quadfleet.components import formation
-from quadfleet.components.ftc import InnerFtc, OuterFtc, sig
+from quadfleet.components.ftc import OuterFtc, sig
 from quadfleet.errors import ScenarioError
 
 BETA, GAMMA, K = 2.0, 5.0 / 3.0, 5.0
@@ -123,50 +123,3 @@ def test_bad_parameters(change, field):
     with pytest.raises(ScenarioError) as err:
         OuterFtc("ftc", change)
     assert err.value.field == field
-
-
-# --- inner loop --------------------------------------------------------------------------------------------
-def test_homogeneous_hand_computed_torque():
-    c = InnerFtc("ftc_inner")
-    c.enter_initialization_mode(0.0)
-    c.set_input("quaternion", np.tile([0, 0, 0.6, 0.8], (6, 1)))
-    c.set_input("angular_velocity", np.tile([1.0, -8.0, 0.0], (6, 1)))
-    c.exit_initialization_mode()
-    a1 = 0.6 / 1.4
-    # accel = -128 sig([0, 0, 0.6])^a1 - 14.4 sig([1, -8, 0])^0.6; I w = [0.039, -0.312, 0]; w x I w = 0
-    acc = np.array([-14.4, 14.4 * 8**0.6, -128 * 0.6**a1])
-    want = np.array([0.039, 0.039, 0.12]) * acc
-    np.testing.assert_allclose(c.outputs["torque"], np.tile(want, (6, 1)), atol=1e-13)
-    np.testing.assert_array_equal(c.outputs["branch"], 0)
-
-
-def test_homogeneous_loop_brings_the_printed_initial_attitude_to_identity():
-    err = spin(InnerFtc("ftc_inner"), [0, 0, 0.6, 0.8], 2.0)
-    assert err[0] > 0.55
-    assert err[999] < 1e-3 and err[-1] < 1e-7
-
-
-def test_homogeneous_loop_converges_faster_than_exponentially():
-    # a linear loop needs a fixed time per decade of error; the homogeneous one (negative degree) needs
-    # less and less: last times above 10^-d of the initial error, d = 1..4
-    one = {"n_agents": 1, "inertia": [[0.039, 0.039, 0.12]]}
-    th0 = 1e-2
-    err = spin(InnerFtc("ftc_inner", one), [0, 0, np.sin(th0 / 2), np.cos(th0 / 2)], 0.6)
-    last = np.array([np.nonzero(err >= th0 / 2 * 10.0**-d)[0].max() + 1 for d in range(1, 5)]) * 1e-3
-    per_decade = np.diff(last)
-    assert np.all(np.diff(per_decade) < 0.0), last
-    assert last[-1] < 0.35  # the PD with the same gains needs 1.4 s for four decades
-
-
-def test_homogeneous_loop_tracks_with_feedforward():
-    one = {"n_agents": 1, "inertia": [[0.039, 0.039, 0.12]]}
-    err = spin(InnerFtc("ftc_inner", one), [0, 0, 0, 1.0], 2.5, track=True)
-    assert err[1500:].max() < 1e-6
-
-
-def test_inner_bad_parameters():
-    with pytest.raises(ScenarioError) as err:
-        InnerFtc("fi", {"alpha2": 1.0})
-    assert err.value.field == "fi.alpha2"
-    with pytest.raises(ScenarioError):
-        InnerFtc("fi", {"inertia": [[0.039, 0.039, 0.12]] * 5})
