@@ -1,44 +1,35 @@
-"""AFTNTSC inner (attitude) loop of the paper, eq. (51)–(69), as restated and corrected in spec §3.
+"""The AFTNTSC inner (attitude) loop of the paper, eq. (51)-(69), with the corrections of docs/deviations.md.
 
-Per follower, with the attitude error ``Q~ = Q_d^-1 (x) Q`` (shortest rotation, ``eta~ >= 0``) and the
-rate error ``w~ = w - R(Q~) w_d``:
+Per follower, with the tracking errors of ``quadfleet.components.attitude`` (``Q~ = Q_d^-1 (x) Q`` with
+``eta~ >= 0``, ``w~ = w - R(Q~) w_d``, the feed-forward ``ff = R(Q~) w_d_dot - w~ x R(Q~) w_d``)::
 
-    a_dot = k3 q~ |q~| + k4 g_nuq(q~) + w~                      (eq. 53, g patched as in spec §2.2)
-    x     = a_dot + iota2 phi(a)                                (eq. 52, odd phi of spec §2.4)
+    a_dot = k3 q~|q~| + k4 g_nuq(q~) + w~                        (eq. 53, g with the C1 patch)
+    x     = a_dot + iota2 phi(a)                                 (eq. 52, the odd phi)
     beta2 = [k3 J1(q~) + k4 Jg(q~)] q~_dot,  q~_dot = 1/2 (eta~ I + S(q~)) w~
-    Gamma = I [ -beta2 + I^-1 (w x I w) - S(w~) R(Q~) w_d + R(Q~) w_d_dot - iota2 phi'(a) (.) a_dot
-                - s sgn(x) - (L3/4)|x|^2 x - L4 2^(-3/4) theta(|x|) x ]
+    Gamma = I [ff - beta2 - iota2 phi'(a) (.) a_dot - s sgn(x) - (L3/4)|x|^2 x - L4 2^(-3/4) theta(|x|) x]
+            + w x (I w)                                          (eq. 54-57, 67-69)
 
-so that, with ``I w_dot = Gamma - w x I w + d``, the sliding variable obeys
-``x_dot = -reaching_term(x) + I^-1 d`` (exact cancellation of every known term). ``lump_known`` drops the
-gyroscopic and desired-rate terms (the printed eq. 56 leaves them in the unknown ``r_ir``). The switching
-gain ``s(t)`` adapts by the clean dual-layer law of spec §2.8 / §3 driven by the low-pass filtered
-switching term ``Gbar`` (filter constant ``tau``).
+so that, with ``I w_dot = Gamma - w x (I w) + d``, the sliding variable obeys
+``x_dot = -s sgn(x) - reaching(x) + I^-1 d`` (every known term cancelled exactly). ``lump_known`` drops the
+gyroscopic and desired-rate terms (``Gamma = I [-beta2 - ...]``, the printed eq. 56 leaves them in the
+unknown ``r_ir``). The switching gain ``s`` adapts by the dual-layer law (eq. 58-66,
+``sliding.dual_layer_step``) on ``xi = s - |Gbar|/beta - mu``, where ``Gbar`` is the switching term
+``s sgn(x)`` low-pass filtered with the time constant ``tau`` (``tau Gbar_dot = s sgn(x) - Gbar``).
 
-Singular handling (spec §3, §2.7): ``singular_mode = "regularised"`` (default) uses the C¹ cubic patch of
-``phi`` on ``|a| < eps_a``; ``"strip"`` uses the exact ``phi`` and, per axis inside the strip
-``|a_k| < strip_epsilon`` while off the manifold ``|x_k| > strip_nu``, replaces the singular term and the
-reaching law by a switching push ``+s sgn(a_dot_k)`` that gives ``a_ddot_k = s sgn(a_dot_k)`` (a crosses the
-strip); inside the strip on the manifold the singular term takes its bounded on-manifold value
-``-iota2^2 phi'(a) phi(a)``. Spec §3 writes the push as ``-s sgn(a_dot_k)`` (copied from the outer loop,
-where U enters with a minus sign); for the torque that sign gives ``a_ddot_k = -s sgn(a_dot_k)``, which
-brakes a_dot instead of pushing a through, and is kept as ``strip_literal_sign = true``.
+Singular handling: ``singular_mode = "regularised"`` (default) replaces ``phi`` on ``|a| < eps_a`` by the
+odd cubic with the same value and slope at ``eps_a``; ``"strip"`` uses the exact ``phi`` and the per-axis
+substitutions of ``sliding.strip_terms`` in the strip ``|a_k| < strip_epsilon``: off the manifold
+(``|x_k| > strip_nu``) the singular term and the reaching law give way to the push ``+s sgn(a_dot_k)``
+(``a_ddot_k = s sgn(a_dot_k)``: ``a`` crosses the strip; ``strip_literal_sign`` keeps the written sign
+``-s sgn(a_dot_k)``, which brakes ``a_dot`` instead, docs/deviations.md), and on the manifold the
+singular term takes its bounded value ``-iota2^2 phi(a) phi'(a)``. ``branch`` is 1 for a follower with
+some axis pushed. Both modes run on the same kernels (``params.strip``).
 
-Discrete-time realisation (spec §7): ``do_step(t, h)`` samples the inputs at ``t``, evaluates the law
-with the states at ``t`` and writes that evaluation (the torque held on ``[t, t + h)`` and the internals
-that produced it) to the outputs, then advances the states ``a, s, b, Gbar`` to ``t + h`` by forward
-Euler. ``exit_initialization_mode`` writes the same evaluation at ``t0``.
-
-Speed (budget: well under 60 µs per ``do_step`` at N = 6): at this size a numpy call costs about
-0.3-1 µs whatever its length, so the hot path minimises calls. The quaternion maps are the batched
-kernels of ``quaternion`` (``error_rows``, ``rotation_rows``, ``vector_rate_rows``, ``cross_rows``: the
-values of ``quaternion.error``, ``quaternion.rotation``, ``quaternion.derivative`` and ``np.cross``, 5-7
-times faster at N = 6, from coefficient tables built from those very functions, tested equal), the
-desired-rate terms those of ``inner_common.desired_rate_terms``. The sliding-mode math is
-``sliding.fixed_time_core``, ``sliding.phi``, ``sliding.phi_times_dphi``, ``sliding.reaching_smooth`` and
-``sliding.dual_layer_step``.
-With ``QUADFLEET_NUMBA=1`` (``components/jit.py``) the regularised step runs as one numba kernel
-(``jit_kernels.inner_step``); the numpy functions here remain the reference and the default.
+Timing: ``do_step(t, h)`` samples the inputs at ``t``, evaluates the law with the states ``a, s, b, Gbar``
+at ``t``, writes that evaluation (the torque held over ``[t, t + h)`` and the internals it came from) to
+the outputs, then advances the states to ``t + h`` by forward Euler; it refuses a step outside
+``0 < h < 2 tau`` (the stability limit of the filter). ``exit_initialization_mode`` writes the same
+evaluation at ``t0`` from the initial states ``a = 0, s = mu, b = 0, Gbar = 0``.
 """
 
 from __future__ import annotations
@@ -47,42 +38,45 @@ from typing import NamedTuple
 
 import numpy as np
 
-from quadfleet.components import jit, quaternion
-from quadfleet.components import legacy_sliding as sliding
-from quadfleet.components.inner_common import desired_rate_terms
+from quadfleet.components import dispatch
+from quadfleet.components.attitude import rigid_body_torque, tracking_errors
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
+from quadfleet.components.kernel import law, rows, select
+from quadfleet.components.quaternion import quat_rate
+from quadfleet.components.sliding import (
+    dual_layer_step,
+    fixed_time_core,
+    phi,
+    phi_cubic_coefficients,
+    reaching_coefficient,
+    strip_terms,
+)
+from quadfleet.components.vec import (
+    add3,
+    map3,
+    mul3,
+    norm3,
+    put3,
+    put4,
+    scale3,
+    sign3,
+    sub3,
+    vec3,
+    vec4,
+    vector,
+    vector_part,
+)
 from quadfleet.errors import ComponentError, ScenarioError
 
-DEFAULT_INERTIA = (0.039, 0.039, 0.12)  # kg m^2, diagonal, spec §4.1
+DEFAULT_INERTIA = (0.039, 0.039, 0.12)  # kg m^2, diagonal
+
+#: status of a step outside 0 < h < 2 tau
+STEP_OUTSIDE = 1
 
 
-# --- small vector kernels --------------------------------------------------------------------------------
-# The quaternion maps are the batched kernels of ``quaternion`` (one outer product and one matrix product
-# with a coefficient table built from the shared functions each, 5-7 times faster than the general
-# functions at N = 6); the names below are kept for existing callers.
-error_quaternion = quaternion.error_rows  #: Q~ = Qd^-1 (x) Q with eta~ >= 0, (N, 4) -> (N, 4)
-rotation_matrices = quaternion.rotation_rows  #: R(Q), (N, 4) -> (N, 3, 3)
-vector_rate = quaternion.vector_rate_rows  #: q_dot = 1/2 (eta I + S(q)) w, (N, 4), (N, 3) -> (N, 3)
-_cross = quaternion.cross_rows  #: a x b row-wise, (N, 3)
-_P1 = np.array([1, 2, 0])  # cyclic index permutations: (a x b)_k = a_{k+1} b_{k+2} - a_{k+2} b_{k+1}
-_P2 = np.array([2, 0, 1])
-_ONES31 = np.ones((3, 1))
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a . b row-wise as a column, (N, 3), (N, 3) -> (N, 1) (per-agent scalars broadcast over axes)."""
-    return (a * b) @ _ONES31
-
-
-def gyroscopic_coefficients(inertia: np.ndarray) -> np.ndarray:
-    """K with I^-1 (w x I w) = K (.) [w2 w3, w3 w1, w1 w2] for diagonal I (N, 3): K1 = (I3 - I2)/I1, ..."""
-    return (inertia.take(_P2, 1) - inertia.take(_P1, 1)) / inertia
-
-
-# --- the law -----------------------------------------------------------------------------------------
-class Gains(NamedTuple):
-    """Resolved constants of the inner law (spec §3, §4.2 profile paper-D); see :func:`make_gains`."""
-
+# --- kernel data ----------------------------------------------------------------------------------------
+class InnerAftntscParams(NamedTuple):
+    inertia: np.ndarray  # (N, 3) kg m^2, the diagonal of I
     k3: float
     k4: float
     lam3: float
@@ -90,146 +84,193 @@ class Gains(NamedTuple):
     iota2: float
     nu_q: float
     nu1: float
-    eps_a: float  # cubic patch half-width of phi; 0 selects the exact phi (strip mode)
+    eps_a: float  # cubic patch half-width of phi; 0 (the exact phi) in strip mode
+    phi_c1: float  # the cubic's coefficients (sliding.phi_cubic_coefficients(eps_a))
+    phi_c3: float
+    beta: float
+    mu: float
+    b0: float
+    varpi: float
+    xi0: float
+    tau: float
+    s_max: float
+    b_max: float
+    h_max: float  # 2 tau
     lump_known: bool
     strip: bool
     strip_epsilon: float
     strip_nu: float
-    push_sign: float  # +1: a_ddot = s sgn(a_dot) in the strip branch (push through); -1: as in spec §3
+    push_sign: float  # +1: the push s sgn(a_dot) in the strip; -1: strip_literal_sign
 
 
-class Evaluation(NamedTuple):
-    """One evaluation of the inner law at a sampling instant ((N, 3) unless stated)."""
+class InnerAftntscState(NamedTuple):
+    a: np.ndarray  # (N, 3) rad, the dynamic surface state
+    s: np.ndarray  # (N,) rad/s^2, the switching gain
+    b: np.ndarray  # (N,) the second-layer gain
+    gbar: np.ndarray  # (N, 3) rad/s^2, the filtered switching term
 
+
+class InnerAftntscInputs(NamedTuple):
+    quaternion: np.ndarray
+    angular_velocity: np.ndarray
+    attitude_desired: np.ndarray
+    rate_desired: np.ndarray
+    rate_desired_dot: np.ndarray
+
+
+class InnerAftntscOutputs(NamedTuple):
     torque: np.ndarray
     x: np.ndarray
+    a: np.ndarray
     a_dot: np.ndarray
-    switch: np.ndarray  # s sgn(x): the input of the switching-term filter
-    attitude_error: np.ndarray  # (N, 4)
-    branch: np.ndarray  # (N,) int64: 0 nominal, 1 strip branch on some axis
+    s_gain: np.ndarray
+    b_gain: np.ndarray
+    switch_filtered: np.ndarray
+    attitude_error: np.ndarray
+    branch: np.ndarray
 
 
-def make_gains(p: dict) -> Gains:
-    """Gains from a validated parameter dict."""
-    strip = p["singular_mode"] == "strip"
-    return Gains(
-        p["k3"], p["k4"], p["lam3"], p["lam4"], p["iota2"], p["nu_q"], p["nu1"], 0.0 if strip else p["eps_a"],
-        p["lump_known"], strip, p["strip_epsilon"], p["strip_nu"], -1.0 if p["strip_literal_sign"] else 1.0,
-    )  # fmt: skip
+class InnerAftntscWork(NamedTuple):
+    pass
 
 
-def surface(
-    Qe: np.ndarray, w_err: np.ndarray, a: np.ndarray, g: Gains
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(a_dot, x, phi'(a), beta2) of spec §3 for the error quaternion Q~ (N, 4), w~ and the state a (N, 3).
+class InnerAftntscData(NamedTuple):
+    params: InnerAftntscParams
+    state: InnerAftntscState
+    inputs: InnerAftntscInputs
+    outputs: InnerAftntscOutputs
+    work: InnerAftntscWork
 
-    ``a_dot = k3 q~|q~| + k4 g_nuq(q~) + w~`` (eq. 53, g with the C1 patch of spec §2.2),
-    ``x = a_dot + iota2 phi(a)`` (eq. 52, phi regularised on |a| < eps_a, exact if eps_a = 0) and
-    ``beta2 = [k3 J1(q~) + k4 Jg(q~)] q~_dot``, the rate of the surface core along the error kinematics
-    ``q~_dot = 1/2 (eta~ I + S(q~)) w~`` (``sliding.fixed_time_core``, matrix-free).
+
+# --- the laws -------------------------------------------------------------------------------------------
+@law
+def surface_phi(y, p: InnerAftntscParams):
+    """``(phi(y), phi'(y))`` of the component: regularised on ``|y| < eps_a``, exact in strip mode."""
+    return phi(y, p.eps_a, p.phi_c1, p.phi_c3)
+
+
+@law
+def attitude_surface(Qe, w_err, a, p: InnerAftntscParams):
+    """``(a_dot, beta2, x, phi'(a))`` of eq. (52)-(53) for the error quaternion, the rate error and ``a``.
+
+    ``a_dot = k3 q~|q~| + k4 g_nuq(q~) + w~``; ``beta2 = [k3 J1(q~) + k4 Jg(q~)] q~_dot``, the rate of the
+    surface core along the error kinematics ``q~_dot = 1/2 (eta~ I + S(q~)) w~`` (eq. 2 on ``Q~``);
+    ``x = a_dot + iota2 phi(a)``.
     """
-    core, beta2 = sliding.fixed_time_core(Qe[:, :3], vector_rate(Qe, w_err), g.k3, g.k4, g.nu_q)
-    a_dot = core + w_err
-    p, dp = sliding.phi(a, g.eps_a)
-    return a_dot, g.iota2 * p + a_dot, dp, beta2
+    q_dot = vector_part(quat_rate(Qe, w_err))
+    core, beta2 = fixed_time_core(vector_part(Qe), q_dot, p.k3, p.k4, p.nu_q)
+    a_dot = add3(core, w_err)
+    value, slope = map3(surface_phi, a, p)
+    return a_dot, beta2, add3(scale3(p.iota2, value), a_dot), slope
 
 
-def evaluate(
-    Q: np.ndarray,
-    w: np.ndarray,
-    Qd: np.ndarray,
-    wd: np.ndarray,
-    wd_dot: np.ndarray,
-    a: np.ndarray,
-    s: np.ndarray,
-    inertia: np.ndarray,
-    gyro: np.ndarray,
-    g: Gains,
-) -> Evaluation:
-    """Torque and internals of spec §3 for the sampled inputs and the states (a, s) at the same instant.
+@law
+def aftntsc_torque(Q, w, Qd, wd, wd_dot, a, s, inertia, p: InnerAftntscParams):
+    """The torque of eq. (54)-(57), (67)-(69) and its internals ``(Gamma, x, a_dot, s sgn(x), Q~, branch)``.
 
-    Q, Qd (N, 4); w, wd, wd_dot, a (N, 3); s (N, 1) (a column); inertia (N, 3) diagonal entries;
-    gyro = :func:`gyroscopic_coefficients` (inertia); g from :func:`make_gains`.
+    ``Gamma = I [ff - beta2 - iota2 phi'(a) (.) a_dot - s sgn(x) - c(x) x] + w x (I w)`` with the reaching
+    coefficient ``c(x) = (L3/4)|x|^2 + L4 2^(-3/4) theta(|x|)`` (``sliding.reaching_coefficient``);
+    ``lump_known``: ``Gamma = I [-beta2 - ...]``. Strip mode: the substitutions of ``sliding.strip_terms``
+    per axis, ``branch`` 1 where some axis is pushed.
     """
-    Qe = error_quaternion(Qd, Q)
-    desired = desired_rate_terms(Qe, w, wd, wd_dot)  # (w~, R w_d_dot - w~ x R w_d), None in Mode D
-    w_err = w if desired is None else desired[0]
-
-    a_dot, x, dp, beta2 = surface(Qe, w_err, a, g)
-
-    # known terms (eq. 54): gyroscopic I^-1 (w x I w) and the desired-rate terms R w_d_dot - S(w~) R w_d
-    if g.lump_known:
-        known = -beta2
+    Qe, w_err, ff = tracking_errors(Qd, Q, w, wd, wd_dot)
+    a_dot, beta2, x, slope = attitude_surface(Qe, w_err, a, p)
+    switch = scale3(s, sign3(x))
+    reach = add3(switch, scale3(reaching_coefficient(x, p.lam3, p.lam4, p.nu1), x))
+    singular = mul3(scale3(p.iota2, slope), a_dot)
+    branch = 0
+    if p.strip:
+        push, i2, eps, nu = p.push_sign * s, p.iota2, p.strip_epsilon, p.strip_nu
+        g0, r0, _, o0 = strip_terms(a[0], a_dot[0], x[0], slope[0], reach[0], push, i2, eps, nu)
+        g1, r1, _, o1 = strip_terms(a[1], a_dot[1], x[1], slope[1], reach[1], push, i2, eps, nu)
+        g2, r2, _, o2 = strip_terms(a[2], a_dot[2], x[2], slope[2], reach[2], push, i2, eps, nu)
+        singular, reach = vector(g0, g1, g2), vector(r0, r1, r2)
+        branch = select(np.logical_or(np.logical_or(o0, o1), o2), 1, 0)
+    if p.lump_known:
+        torque = mul3(inertia, sub3(sub3(scale3(-1.0, beta2), reach), singular))
     else:
-        known = gyro * (w.take(_P1, 1) * w.take(_P2, 1)) - beta2
-        if desired is not None:
-            known += desired[1]
-
-    # reaching law (spec §2.6 with L3, L4, nu1 and the corrected theta); s sgn(x) also feeds the filter
-    switch = s * np.sign(x)
-    reach = switch + sliding.reaching_smooth(x, g.lam3, g.lam4, g.nu1)
-
-    if not g.strip:
-        torque = inertia * (known - reach - (g.iota2 * dp) * a_dot)
-        return Evaluation(torque, x, a_dot, switch, Qe, _ZERO_BRANCH[len(Q)])
-    in_strip = np.abs(a) < g.strip_epsilon
-    push = in_strip & (np.abs(x) > g.strip_nu)
-    # in the strip on the manifold: the bounded on-manifold value of iota2 phi'(a) a_dot (phi'(0) = inf is
-    # masked before the product); off it (push) the singular term is not used at all
-    dp = np.where(in_strip, 0.0, dp)
-    singular = np.where(in_strip, -(g.iota2 * g.iota2) * sliding.phi_times_dphi(a), (g.iota2 * dp) * a_dot)
-    # strip branch: no singular term, no reaching law, the push s sgn(a_dot) (a_ddot = s sgn(a_dot))
-    pushed = known + (g.push_sign * s) * np.sign(a_dot)
-    torque = inertia * np.where(push, pushed, known - reach - singular)
-    return Evaluation(torque, x, a_dot, switch, Qe, push.any(axis=1).astype(np.int64))
+        torque = rigid_body_torque(inertia, w, sub3(sub3(sub3(ff, beta2), reach), singular))
+    return torque, x, a_dot, switch, Qe, branch
 
 
-class _ZeroBranch(dict):
-    """Read-only int64 zero vectors by length (the branch output of the regularised mode)."""
+@law
+def adaptation_step(s, b, gbar, switch, h: float, p: InnerAftntscParams):
+    """One forward-Euler step of the dual-layer gain (eq. 58-66) and of the switching-term filter.
 
-    def __missing__(self, n: int) -> np.ndarray:
-        z = np.zeros(n, dtype=np.int64)
-        z.flags.writeable = False
-        self[n] = z
-        return z
-
-
-_ZERO_BRANCH = _ZeroBranch()
-
-
-def adaptation_step(
-    s: np.ndarray,
-    b: np.ndarray,
-    gbar: np.ndarray,
-    switch: np.ndarray,
-    h: float,
-    beta: float,
-    mu: float,
-    b0: float,
-    varpi: float,
-    xi0: float,
-    tau: float,
-    s_max: float,
-    b_max: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One forward-Euler step of the dual-layer gain (spec §3, eq. 58-66 in the clean form of §2.8).
-
-    ``xi = s - |Gbar|/beta - mu``; ``(s, b)`` by ``sliding.dual_layer_step`` (overshoot-free first layer,
-    dead-band ``xi0`` on the second, caps ``s in [0, s_max]``, ``b in [0, b_max]``); filter
-    ``tau Gbar_dot = s sgn(x) - Gbar``. All right-hand sides use the values at the start of the step.
+    ``xi = s - |Gbar|/beta - mu``; ``(s, b)`` by ``sliding.dual_layer_step`` (no step past ``xi = 0``, the
+    dead band ``xi0`` on the second layer, ``s in [0, s_max]``, ``b in [0, b_max]``); ``tau Gbar_dot =
+    s sgn(x) - Gbar``. Every right-hand side uses the values at the start of the step.
     """
-    xi = s - np.sqrt(_dot(gbar, gbar)) / beta - mu
-    s_new, b_new = sliding.dual_layer_step(s, b, xi, h, b0, varpi, xi0, s_max, b_max)
-    return s_new, b_new, gbar + (h / tau) * (switch - gbar)
+    xi = s - norm3(gbar) / p.beta - p.mu
+    s_new, b_new = dual_layer_step(s, b, xi, h, p.b0, p.varpi, p.xi0, p.s_max, p.b_max)
+    return s_new, b_new, add3(gbar, scale3(h / p.tau, sub3(switch, gbar)))
+
+
+@law
+def aftntsc_control(d: InnerAftntscData, h: float, advance: bool) -> None:
+    """Evaluate the law for every follower, write the outputs, then (``advance``) the states to t + h."""
+    p, u, y, z = d.params, d.inputs, d.outputs, d.state
+    for j in rows(0, u.quaternion.shape[0]):
+        a, s, b, gbar = vec3(z.a, j), z.s[j], z.b[j], vec3(z.gbar, j)
+        torque, x, a_dot, switch, Qe, branch = aftntsc_torque(
+            vec4(u.quaternion, j), vec3(u.angular_velocity, j), vec4(u.attitude_desired, j),
+            vec3(u.rate_desired, j), vec3(u.rate_desired_dot, j), a, s, vec3(p.inertia, j), p,
+        )  # fmt: skip
+        put3(y.torque, j, torque)
+        put3(y.x, j, x)
+        put3(y.a, j, a)
+        put3(y.a_dot, j, a_dot)
+        y.s_gain[j] = s
+        y.b_gain[j] = b
+        put3(y.switch_filtered, j, gbar)
+        put4(y.attitude_error, j, Qe)
+        y.branch[j] = branch
+        if advance:
+            s_new, b_new, gbar_new = adaptation_step(s, b, gbar, switch, h, p)
+            put3(z.a, j, add3(a, scale3(h, a_dot)))
+            z.s[j] = s_new
+            z.b[j] = b_new
+            put3(z.gbar, j, gbar_new)
+
+
+@law
+def inner_aftntsc_initialize(d: InnerAftntscData, t0: float) -> int:
+    """The initial states ``a = 0, s = mu, b = 0, Gbar = 0`` and the evaluation at t0 (no advance)."""
+    z = d.state
+    for j in rows(0, z.s.shape[0]):
+        for c in range(3):
+            z.a[j, c] = 0.0
+            z.gbar[j, c] = 0.0
+        z.s[j] = d.params.mu
+        z.b[j] = 0.0
+    aftntsc_control(d, 0.0, False)
+    return 0
+
+
+@law
+def inner_aftntsc_step(d: InnerAftntscData, t: float, h: float) -> int:
+    """The evaluation at t (outputs), then the states to t + h; :data:`STEP_OUTSIDE` unless 0 < h < 2 tau."""
+    if not (h > 0.0 and h < d.params.h_max):
+        return STEP_OUTSIDE
+    aftntsc_control(d, h, True)
+    return 0
+
+
+dispatch.register(InnerAftntscData, inner_aftntsc_initialize, inner_aftntsc_step)
 
 
 # --- the component -------------------------------------------------------------------------------------
+#: the parameters copied as they are into the kernel's params
+_FLOAT_PARAMS = ("k3", "k4", "lam3", "lam4", "iota2", "nu_q", "nu1", "beta", "mu", "b0", "varpi", "xi0", "tau",
+                 "s_max", "b_max", "strip_epsilon", "strip_nu")  # fmt: skip
+
+
 def _p(name, default, unit, description, **kw) -> ParameterSpec:
     return ParameterSpec(name, default, unit, description, **kw)
 
 
 class InnerAftntsc(Component):
-    """AFTNTSC attitude loop for N followers (spec §3): torque from attitude/rate errors, adaptive gain.
+    """AFTNTSC attitude loop for N followers: torque from the attitude and rate errors, adaptive gain.
 
     Inputs ``quaternion``, ``attitude_desired`` (N, 4); ``angular_velocity``, ``rate_desired``,
     ``rate_desired_dot`` (N, 3). Outputs ``torque`` (N, 3) then the internals ``x``, ``a``, ``a_dot``,
@@ -238,31 +279,30 @@ class InnerAftntsc(Component):
     """
 
     KIND = "inner"
-    STATE = ("_a", "_s", "_b", "_gbar")
     PARAMETERS = (
         _p("n_agents", 6, "1", "number of followers N", kind="int", minimum=1),
         _p("inertia", [list(DEFAULT_INERTIA)], "kg.m2",
            "diagonal inertia, one row per follower (N, 3); a single row applies to all",
            kind="array", shape=(-1, 3), minimum=0.0, exclusive_minimum=True),
-        _p("k3", 5.0, "1/s", "surface gain on q~|q~| (eq. 53, spec §4.2)", minimum=0.0),
-        _p("k4", 5.0, "1/s", "surface gain on g_nuq(q~) (eq. 53, spec §4.2)", minimum=0.0),
+        _p("k3", 5.0, "1/s", "surface gain on q~|q~| (eq. 53)", minimum=0.0),
+        _p("k4", 5.0, "1/s", "surface gain on g_nuq(q~) (eq. 53)", minimum=0.0),
         _p("lam3", 0.12, "s/rad2", "cubic reaching-law gain Lambda3 (eq. 68)", minimum=0.0),
         _p("lam4", 0.85, "rad^0.5/s^1.5", "fractional reaching-law gain Lambda4 (eq. 68)", minimum=0.0),
         _p("iota2", 10.0, "rad/s", "a-surface gain iota2 (eq. 52)", minimum=0.0),
-        _p("nu_q", 0.01, "1", "C1 patch radius of g_nu on |q~| (spec §2.2)", minimum=0.0,
+        _p("nu_q", 0.01, "1", "C1 patch radius of g_nu on |q~| (docs/deviations.md)", minimum=0.0,
            exclusive_minimum=True),
-        _p("nu1", 0.01, "1/s", "patch radius of theta in the reaching law (spec §2.6)", minimum=0.0,
+        _p("nu1", 0.01, "1/s", "patch radius of theta in the reaching law (eq. 68)", minimum=0.0,
            exclusive_minimum=True),
-        _p("eps_a", 0.05, "rad", "cubic regularisation radius of phi(a) (spec §2.4)", minimum=0.0,
+        _p("eps_a", 0.05, "rad", "cubic regularisation radius of phi(a) (eq. 52)", minimum=0.0,
            exclusive_minimum=True),
         _p("beta", 0.99, "1", "adaptation safety factor beta_ir (eq. 61), in (0, 1]", minimum=0.0,
            exclusive_minimum=True),
-        _p("mu", 1.5, "rad/s2", "adaptation margin mu_ir and s(0) (spec §4.2)", minimum=0.0,
+        _p("mu", 1.5, "rad/s2", "adaptation margin mu_ir and s(0) (eq. 61)", minimum=0.0,
            exclusive_minimum=True),
-        _p("b0", 0.5, "1", "first-layer constant b0 (spec §4.2, printed r0)", minimum=0.0),
+        _p("b0", 0.5, "1", "first-layer constant b0 (eq. 58-66, printed r0)", minimum=0.0),
         _p("varpi", 800.0, "1", "second-layer gain varpi (eq. 63)", minimum=0.0),
         _p("xi0", 0.01, "rad/s2", "second-layer dead-band xi0 (eq. 63)", minimum=0.0),
-        _p("tau", 0.02, "s", "time constant of the switching-term filter tau2 (spec §2.8)", minimum=0.0,
+        _p("tau", 0.02, "s", "time constant of the switching-term filter tau2 (docs/deviations.md)", minimum=0.0,
            exclusive_minimum=True),
         _p("s_max", 200.0, "rad/s2", "cap of the switching gain s", minimum=0.0, exclusive_minimum=True),
         _p("b_max", 1000.0, "1", "cap of the second-layer gain b", minimum=0.0),
@@ -274,8 +314,8 @@ class InnerAftntsc(Component):
            minimum=0.0, exclusive_minimum=True),
         _p("strip_nu", 0.1, "rad/s", "manifold band |x_k| <= nu inside the strip (option S)", minimum=0.0),
         _p("strip_literal_sign", False, "1",
-           "option S with -s sgn(a_dot_k) as written in spec §3 (a_ddot = -s sgn(a_dot): a stays in the "
-           "strip while a_dot slides to 0) instead of the push +s sgn(a_dot_k)", kind="bool"),
+           "option S with the written -s sgn(a_dot_k) (a_ddot = -s sgn(a_dot): a stays in the strip while "
+           "a_dot slides to 0; docs/deviations.md) instead of the push +s sgn(a_dot_k)", kind="bool"),
     )  # fmt: skip
 
     def _validate_parameters(self) -> None:
@@ -314,75 +354,36 @@ class InnerAftntsc(Component):
             var("branch", "output", (n,), "1", "0 nominal, 1 strip branch", start=0, dtype="int64"),
         ]
 
-    def _initialize(self, t0: float) -> None:
+    def _build(self) -> InnerAftntscData:
         p = self.params
         n = p["n_agents"]
-        self._gains = make_gains(p)
-        self._inertia = p["inertia"]
-        self._gyro = gyroscopic_coefficients(p["inertia"])
-        self._adapt = tuple(p[k] for k in ("beta", "mu", "b0", "varpi", "xi0", "tau", "s_max", "b_max"))
-        self._h_max = 2.0 * p["tau"]  # forward-Euler stability limit of the switching-term filter
-        self._a = np.zeros((n, 3))
-        self._s = np.full((n, 1), p["mu"])  # per-agent scalars are kept as (N, 1) columns
-        self._b = np.zeros((n, 1))
-        self._gbar = np.zeros((n, 3))
-        self._publish(self._evaluate())
-        kernels = jit.kernels()
-        self._kernels = None if self._gains.strip else kernels  # the strip option stays on the numpy path
-        self._k_h = None
+        strip = p["singular_mode"] == "strip"
+        eps = 0.0 if strip else float(p["eps_a"])
+        c1, c3 = phi_cubic_coefficients(eps)
+        f = {k: float(p[k]) for k in _FLOAT_PARAMS}
+        params = InnerAftntscParams(
+            inertia=np.ascontiguousarray(p["inertia"], dtype=float),
+            eps_a=eps,
+            phi_c1=c1,
+            phi_c3=c3,
+            h_max=2.0 * f["tau"],
+            lump_known=bool(p["lump_known"]),
+            strip=strip,
+            push_sign=-1.0 if p["strip_literal_sign"] else 1.0,
+            **f,
+        )
+        state = InnerAftntscState(np.zeros((n, 3)), np.full(n, f["mu"]), np.zeros(n), np.zeros((n, 3)))
+        return InnerAftntscData(
+            params,
+            state,
+            self.ports(InnerAftntscInputs, "input"),
+            self.ports(InnerAftntscOutputs, "output"),
+            InnerAftntscWork(),
+        )
 
-    def _evaluate(self) -> Evaluation:
-        i = self.inputs
-        return evaluate(
-            i["quaternion"], i["angular_velocity"], i["attitude_desired"], i["rate_desired"],
-            i["rate_desired_dot"], self._a, self._s, self._inertia, self._gyro, self._gains,
-        )  # fmt: skip
-
-    def _publish(self, ev: Evaluation) -> None:
-        o = self.outputs
-        o["torque"][...] = ev.torque
-        o["x"][...] = ev.x
-        o["a"][...] = self._a
-        o["a_dot"][...] = ev.a_dot
-        o["s_gain"][...] = self._s[:, 0]
-        o["b_gain"][...] = self._b[:, 0]
-        o["switch_filtered"][...] = self._gbar
-        o["attitude_error"][...] = ev.attitude_error
-        o["branch"][...] = ev.branch
-
-    def _step(self, t: float, h: float) -> None:
-        if not 0.0 < h < self._h_max:
-            raise ComponentError(self.name, t, f"step h = {h} outside (0, 2 tau = {self._h_max})")
-        if self._kernels is not None:
-            self._step_compiled(h)
-            return
-        ev = self._evaluate()
-        self._publish(ev)
-        self._s, self._b, self._gbar = adaptation_step(self._s, self._b, self._gbar, ev.switch, h, *self._adapt)
-        self._a = self._a + h * ev.a_dot
-
-    def _step_compiled(self, h: float) -> None:
-        """:meth:`_evaluate`, :meth:`_publish` and the state update in one ``jit_kernels`` call (see ``jit``)."""
-        # the states are replaced, not changed in place, as on the numpy path
-        a, s, b, gbar = (np.array(v, dtype=float) for v in (self._a, self._s, self._b, self._gbar))
-        self._kernels.inner_step(*self.compiled_step_args(h, a, s, b, gbar))
-        self.outputs["branch"].fill(0)
-        self._a, self._s, self._b, self._gbar = a, s, b, gbar
-
-    def compiled_step_args(self, h: float, a: np.ndarray, s: np.ndarray, b: np.ndarray, gbar: np.ndarray) -> tuple:
-        """The arguments of ``jit_kernels.inner_step`` on the states given (updated in place by the kernel).
-
-        Shared with the compiled loop (``jit_kernels.run_block``), which passes the component's own state arrays.
-        """
-        if h != self._k_h:
-            g = self._gains
-            c1, c3 = sliding.phi_cubic_coefficients(g.eps_a)
-            adapt = [float(self.params[k]) for k in ("tau", "beta", "mu", "b0", "varpi", "xi0", "s_max", "b_max")]
-            self._k_prm = np.array([g.k3, g.k4, g.nu_q, g.iota2, g.eps_a, c1, c3, g.lam3, g.lam4, g.nu1, h, *adapt])
-            self._k_h = h
-        i, o = self.inputs, self.outputs
-        return (
-            i["quaternion"], i["angular_velocity"], i["attitude_desired"], i["rate_desired"], i["rate_desired_dot"],
-            self._inertia, self._gyro, self._k_prm, self._gains.lump_known, a, s, b, gbar, o["torque"], o["x"],
-            o["a"], o["a_dot"], o["s_gain"], o["b_gain"], o["switch_filtered"], o["attitude_error"],
-        )  # fmt: skip
+    def _failure(self, status: int, t: float, h: float) -> Exception:
+        """A step outside the forward-Euler stability limit of the switching-term filter."""
+        if status == STEP_OUTSIDE:
+            h_max = self.kernel_data.params.h_max
+            return ComponentError(self.name, t, f"step h = {h} outside (0, 2 tau = {h_max})")
+        return super()._failure(status, t, h)
