@@ -42,7 +42,7 @@ from quadfleet.components.interface import Component, ParameterSpec, Variable, v
 from quadfleet.components.kernel import law, rows, select
 from quadfleet.components.neighbours import DEFAULT_SKIN, PairList, new_pair_list
 from quadfleet.components.safety_filter import SafetyParams, filter_thrust_vectors
-from quadfleet.components.vec import put3, scale3, select3, sub3, vec3, vec4, vector
+from quadfleet.components.vec import put3, scale3, sub3, vec3, vec4, vector
 from quadfleet.errors import ScenarioError
 
 #: the paper's obstacles ``p_bk`` (x = the leader's x at t = 20, 40, 60 s)
@@ -475,7 +475,7 @@ def consensus_thrust(fp: FrameParams, fs: FrameState, j, e_v_dot_des, a_av):
     inner = sub3(sub3(scale3(degree, gravity), formation.leader_feedforward(m, j)), e_v_dot_des)
     U = sub3(scale3(fp.mass[j] / select(degree > 0.0, degree, 1.0), inner), scale3(fp.mass[j], a_av))
     alone = isolated(fs, j)
-    return select3(vector(alone, alone, alone), hover(fp, j, a_av), U)
+    return select(alone, hover(fp, j, a_av), U)
 
 
 @law

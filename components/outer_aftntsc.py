@@ -61,22 +61,16 @@ from quadfleet.components.sliding import (
     phi,
     phi_cubic_coefficients,
     phi_inverse,
-    phi_times_dphi,
     reaching_coefficient,
+    strip_terms,
 )
 from quadfleet.components.vec import (
-    abs3,
     add3,
-    and3,
-    any3,
     dot3,
-    greater3,
-    less3,
     map3,
     mul3,
     put3,
     scale3,
-    select3,
     sign3,
     sub3,
     vec3,
@@ -280,22 +274,25 @@ def aftntsc_command(p: AftntscParams, s: AftntscState, u, y, w: AftntscWork, j) 
     singular = scale3(p.iota1, mul3(dph, y_dot))
     branch = BRANCH_NOMINAL + 0.0 * gain
     if p.strip:  # the paper's per-axis switching in the singular strip (the exact phi)
-        in_strip = less3(abs3(y_j), p.strip_epsilon)
-        off = and3(in_strip, greater3(abs3(rho), p.strip_nu))
-        on_value = select3(off, scale3(0.0, y_j), scale3(-p.iota1 * p.iota1, map3(phi_pair, y_j, ())[0]))
-        singular = select3(in_strip, on_value, singular)
-        push = scale3(-gain, sign3(y_dot))
-        reach = select3(off, push, reach)
-        switch = select3(off, push, switch)
-        branch = select(any3(in_strip), float(BRANCH_STRIP), branch)
+        s0, r0, i0, o0 = strip_terms(y_j[0], y_dot[0], rho[0], dph[0], reach[0], gain, p.iota1, p.strip_epsilon,
+                                     p.strip_nu)  # fmt: skip
+        s1, r1, i1, o1 = strip_terms(y_j[1], y_dot[1], rho[1], dph[1], reach[1], gain, p.iota1, p.strip_epsilon,
+                                     p.strip_nu)  # fmt: skip
+        s2, r2, i2, o2 = strip_terms(y_j[2], y_dot[2], rho[2], dph[2], reach[2], gain, p.iota1, p.strip_epsilon,
+                                     p.strip_nu)  # fmt: skip
+        singular = vector(s0, s1, s2)
+        reach = vector(r0, r1, r2)
+        # the applied switching term, the filter's input: the push where it acts
+        switch = vector(select(o0, r0, switch[0]), select(o1, r1, switch[1]), select(o2, r2, switch[2]))
+        branch = select(np.logical_or(np.logical_or(i0, i1), i2), float(BRANCH_STRIP), branch)
     degree = s.frame.messages.degree[j]
     known = vector(0.0, 0.0, 0.0 if p.lump_gravity else 1.0)
     bracket = sub3(scale3(degree * fp.gravity, known), leader_feedforward(s.frame.messages, j))
     bracket = add3(add3(sub3(add3(bracket, beta1), A_dot), singular), reach)
     U = scale3(fp.mass[j] / select(degree > 0.0, degree, 1.0), bracket)
     alone = isolated(s.frame, j)
-    U = select3(vector(alone, alone, alone), hover(fp, j, A_dot), U)
-    switch = select3(vector(alone, alone, alone), vec3(s.f_bar, j), switch)  # F_bar held without information
+    U = select(alone, hover(fp, j, A_dot), U)
+    switch = select(alone, vec3(s.f_bar, j), switch)  # F_bar held without information
     put3(w.frame.U, j, U)
     put3(w.switch, j, switch)
     put3(w.y_dot, j, y_dot)
@@ -310,12 +307,6 @@ def aftntsc_command(p: AftntscParams, s: AftntscState, u, y, w: AftntscWork, j) 
 
 
 @law
-def phi_pair(y):
-    """``(phi phi', 0)``: the strip's on-manifold product as a pair, for :func:`map3`."""
-    return phi_times_dphi(y), 0.0 * y
-
-
-@law
 def advance(p: AftntscParams, s: AftntscState, w: AftntscWork, j, h: float, frozen) -> None:
     """F_bar, then n, sigma (dual layer) and y to t + h; n, sigma, y held where ``frozen`` (eq. 20-22)."""
     fb = add3(vec3(s.f_bar, j), scale3(h / p.tau, sub3(vec3(w.switch, j), vec3(s.f_bar, j))))
@@ -325,7 +316,7 @@ def advance(p: AftntscParams, s: AftntscState, w: AftntscWork, j, h: float, froz
     s.n_gain[j] = select(frozen, s.n_gain[j], gain)
     s.sigma[j] = select(frozen, s.sigma[j], sigma)
     y_j = vec3(s.y, j)
-    put3(s.y, j, select3(vector(frozen, frozen, frozen), y_j, add3(y_j, scale3(h, vec3(w.y_dot, j)))))
+    put3(s.y, j, select(frozen, y_j, add3(y_j, scale3(h, vec3(w.y_dot, j)))))
 
 
 @law

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numpy as np
-
 from quadfleet.components import dispatch
 from quadfleet.components.interface import ParameterSpec, Variable, var
 from quadfleet.components.kernel import law, rows
@@ -33,20 +31,8 @@ from quadfleet.components.outer import (
     frame_inputs,
     outer_parameter_specs,
 )
-from quadfleet.components.vec import add3, put3, scale3, sign3, vec3, vector
+from quadfleet.components.vec import add3, put3, scale3, sig3, sign3, vec3
 from quadfleet.errors import ScenarioError
-
-
-@law
-def sig(x, a: float):
-    """``sig(x)^a = sgn(x)|x|^a`` (0 at 0)."""
-    return np.copysign(np.abs(x) ** a, x)
-
-
-@law
-def sig3(v, a: float):
-    """:func:`sig` of each component."""
-    return vector(sig(v[0], a), sig(v[1], a), sig(v[2], a))
 
 
 @law

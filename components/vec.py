@@ -153,40 +153,6 @@ if COMPILED:
         return (np.sign(a[0]), np.sign(a[1]), np.sign(a[2]))
 
     @inline_law
-    def abs3(a):
-        """|a| component-wise."""
-        return (np.abs(a[0]), np.abs(a[1]), np.abs(a[2]))
-
-    @inline_law
-    def select3(condition, a, b):
-        """Component-wise choice: ``a_c`` where ``condition_c`` holds, else ``b_c``."""
-        return (
-            a[0] if condition[0] else b[0],
-            a[1] if condition[1] else b[1],
-            a[2] if condition[2] else b[2],
-        )
-
-    @inline_law
-    def less3(a, s):
-        """The component-wise condition ``a_c < s``."""
-        return (a[0] < s, a[1] < s, a[2] < s)
-
-    @inline_law
-    def greater3(a, s):
-        """The component-wise condition ``a_c > s``."""
-        return (a[0] > s, a[1] > s, a[2] > s)
-
-    @inline_law
-    def and3(a, b):
-        """Component-wise ``a_c and b_c`` of two conditions."""
-        return (a[0] and b[0], a[1] and b[1], a[2] and b[2])
-
-    @inline_law
-    def any3(a):
-        """Some component of the condition holds (an element value)."""
-        return a[0] or a[1] or a[2]
-
-    @inline_law
     def sig3(a, p):
         """``sig(a)^p = sgn(a) |a|^p`` component-wise (0 at 0)."""
         return (np.copysign(np.abs(a[0]) ** p, a[0]), np.copysign(np.abs(a[1]) ** p, a[1]),
@@ -306,30 +272,6 @@ else:
     def sign3(a) -> np.ndarray:
         """sgn(a) component-wise (0 at 0)."""
         return np.sign(a)
-
-    def abs3(a) -> np.ndarray:
-        """|a| component-wise."""
-        return np.abs(a)
-
-    def select3(condition, a, b) -> np.ndarray:
-        """Component-wise choice: ``a_c`` where ``condition_c`` holds, else ``b_c``."""
-        return np.where(condition, a, b)
-
-    def less3(a, s) -> np.ndarray:
-        """The component-wise condition ``a_c < s``."""
-        return np.less(a, s)
-
-    def greater3(a, s) -> np.ndarray:
-        """The component-wise condition ``a_c > s``."""
-        return np.greater(a, s)
-
-    def and3(a, b) -> np.ndarray:
-        """Component-wise ``a_c and b_c`` of two conditions."""
-        return np.logical_and(a, b)
-
-    def any3(a) -> np.ndarray:
-        """Some component of the condition holds (an element value)."""
-        return np.any(a, axis=0)
 
     def sig3(a, p) -> np.ndarray:
         """``sig(a)^p = sgn(a) |a|^p`` component-wise (0 at 0)."""

@@ -123,21 +123,29 @@ def copy_in(sched: Schedule, lo: int, hi: int, ilo: int, ihi: int) -> None:
 
 @law
 def master_step(sched: Schedule, k: int) -> int:
-    """Communication step ``k`` (``t_k = t0 + k h``): transfers and the due components' steps; 0 or FAILED."""
+    """Communication step ``k`` (``t_k = t0 + k h``): transfers and the due components' steps; 0 or FAILED.
+
+    After a failed step the later components of the point do not step (numba compiles no ``return``
+    inside a loop over components of different types: a status carries it out).
+    """
     t = sched.t0 + k * sched.h
     if sched.jacobi:
         for e in literal_unroll(sched.entries):
             if k % e.rate == 0:
                 copy_in(sched, e.copy_lo, e.copy_hi, e.icopy_lo, e.icopy_hi)
+    status = 0
+    failed = -1
     for e in literal_unroll(sched.entries):
-        if k % e.rate == 0:
+        if status == 0 and k % e.rate == 0:
             if not sched.jacobi:
                 copy_in(sched, e.copy_lo, e.copy_hi, e.icopy_lo, e.icopy_hi)
             status = dispatch.step(e.data, t, sched.h * e.rate)
             if status != 0:
-                sched.cursor[1] = e.index
-                sched.cursor[2] = status
-                return FAILED
+                failed = e.index
+    if status != 0:
+        sched.cursor[1] = failed
+        sched.cursor[2] = status
+        return FAILED
     sched.cursor[0] = k + 1
     return 0
 
