@@ -21,7 +21,9 @@ Rules a law follows so that both readings hold:
   the numpy path under ``np.errstate(all="ignore")``);
 * a sum into rows named by an index array is :func:`scatter_add` (numpy's ``+=`` on repeated indices
   would count each index once);
-* control flow may depend on scalars that are the same in both modes (parameters, counts).
+* control flow may depend on scalars that are the same in both modes (parameters, counts);
+* random numbers come from a ``np.random.Generator`` in the kernel data's ``state``, drawn into whole
+  arrays by :func:`fill_normal` / :func:`fill_uniform` (numba's generator methods give numpy's streams).
 
 ``QUADFLEET_NUMBA``: unset or ``auto`` compiled when numba imports, else numpy (and a one-line notice
 when numba is installed but unusable); ``1`` compiled or an error; ``0`` numpy. Anything else is a
@@ -242,6 +244,20 @@ if COMPILED:
             rates = h6 * k[0, j, c] + (2.0 * h6) * k[1, j, c] + (2.0 * h6) * k[2, j, c] + h6 * k[3, j, c]
             out[j, c] = x[j, c] + rates
 
+    @inline_law
+    def fill_normal(rng, out):
+        """``out[...] = rng.standard_normal(out.shape)`` without allocating: the same draws, in C order."""
+        flat = out.reshape(out.size)
+        for i in range(flat.size):
+            flat[i] = rng.standard_normal()
+
+    @inline_law
+    def fill_uniform(rng, out):
+        """``out[...] = rng.random(out.shape)`` (uniform on [0, 1)) without allocating, in C order."""
+        flat = out.reshape(out.size)
+        for i in range(flat.size):
+            flat[i] = rng.random()
+
     def step_path() -> str:
         """Which path this process runs: ``"numba <version>"`` or ``"numpy"``."""
         return f"numba {_numba.__version__}"
@@ -296,6 +312,14 @@ else:
     def rk4_combine(out: np.ndarray, j, x: np.ndarray, h6: float, k: np.ndarray) -> None:
         """``out[j] = x[j] + h6 (k1 + 2 k2 + 2 k3 + k4)[j]``: the classical RK4 update from four stage rates."""
         out[j] = x[j] + (h6 * k[0, j] + (2.0 * h6) * k[1, j] + (2.0 * h6) * k[2, j] + h6 * k[3, j])
+
+    def fill_normal(rng: np.random.Generator, out: np.ndarray) -> None:
+        """``out[...] = rng.standard_normal(out.shape)`` (``out`` C-contiguous float64)."""
+        rng.standard_normal(out=out)
+
+    def fill_uniform(rng: np.random.Generator, out: np.ndarray) -> None:
+        """``out[...] = rng.random(out.shape)`` (uniform on [0, 1); ``out`` C-contiguous float64)."""
+        rng.random(out=out)
 
     def step_path() -> str:
         """Which path this process runs: ``"numba <version>"`` or ``"numpy"``."""
