@@ -1,4 +1,4 @@
-"""Measurement model between the plant and the controllers: noise, sample-and-hold, delay (issue 7, item 2).
+"""Measurement model between the plant and the controllers: noise, sample-and-hold, delay (docs/faults.md).
 
 Per communication point ``k`` (the sensor steps once per communication step):
 
@@ -20,71 +20,183 @@ So the output is ``z_k = x_{s floor((k - d) / s)} + noise`` for ``k >= d``: the 
 taken at least ``d`` steps ago (sampling happens at the sensor, the delay is on the way to the
 controller). With every sigma 0, ``delay_steps = 0`` and ``sample_every = 1`` the outputs are the
 inputs bit for bit (the noise is drawn but not added).
+
+The laws run compiled or on numpy columns (``quadfleet.components.kernel``); the noise comes from the
+component's ``numpy.random.Generator(PCG64(seed))``, kept in the kernel data's ``state`` and drawn as
+one whole (4, N, 3) array per sample in both modes (the same stream).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
+from quadfleet.components import dispatch
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
+from quadfleet.components.kernel import fill_normal, inline_law, law, row_copy, rows
+from quadfleet.components.quaternion import quat_normalized, quat_product
+from quadfleet.components.vec import (
+    add3,
+    norm3,
+    put3,
+    put3_at,
+    put4,
+    put4_at,
+    quat,
+    scale3,
+    vec3,
+    vec3_at,
+    vec4,
+    vec4_at,
+)
 
-#: column blocks of a measurement row [p, v, Q, w] (N, 13), as in the plant state
-_P, _V, _Q, _W = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13)
-_SIGNALS = (("position", _P), ("velocity", _V), ("quaternion", _Q), ("angular_velocity", _W))
+#: the measured signals, in the order of a measurement row [p, v, Q, w] (13 entries, as the plant state)
+SIGNALS = ("position", "velocity", "quaternion", "angular_velocity")
 #: input name of each measured signal: variable names are unique per component (FMI), so the true
 #: signals come in as ``true_<name>`` and the measurements go out under the plant's output names
-INPUT_NAMES = {name: f"true_{name}" for name, _ in _SIGNALS}
+INPUT_NAMES = {name: f"true_{name}" for name in SIGNALS}
+ROW_SIZE = 13
 
 
-#: left-multiplication table of the corrected product (eq. 4): (Q (x) d)_r = sum_c _SGN[r, c] Q[_IDX[r, c]] d[c]
-_IDX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
-_SGN = np.array([[1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, 1.0], [-1.0, -1.0, -1.0, 1.0]])
+# --- laws -----------------------------------------------------------------------------------------------
+@inline_law
+def rotation_vector_quaternion(theta):
+    """``exp(theta / 2) = [sin(|theta|/2) theta/|theta|; cos(|theta|/2)]`` of a rotation vector (rad).
 
-
-def rotation_vector_quaternion(theta: np.ndarray) -> np.ndarray:
-    """exp(theta / 2) = [sin(|theta|/2) theta/|theta|, cos(|theta|/2)], (N, 3) -> (N, 4), exact at 0.
-
-    At ``theta = 0`` the vector part is ``f * 0 = 0`` for the finite ``f`` the guarded division gives.
+    Exact at ``theta = 0``: the vector part is ``f * 0 = 0`` for the finite ``f`` the guarded division gives.
     """
-    angle = np.sqrt((theta * theta).sum(axis=1))
+    angle = norm3(theta)
     half = 0.5 * angle
-    out = np.empty((theta.shape[0], 4))
-    np.multiply(theta, (np.sin(half) / np.maximum(angle, 1e-300))[:, None], out=out[:, :3])
-    np.cos(half, out=out[:, 3])
-    return out
+    return quat(scale3(np.sin(half) / np.maximum(angle, 1e-300), theta), np.cos(half))
 
 
-def perturb_attitude(Q: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """``Q (x) exp(theta / 2)`` renormalised (corrected eq. 4): a body-frame rotation error.
+@inline_law
+def perturb_attitude(Q, theta):
+    """``Q (x) exp(theta / 2)`` renormalised (corrected eq. 4): the attitude turned by a body-frame error.
 
-    ``Q`` (N, 4) [q1 q2 q3 eta], ``theta`` (N, 3) rad. ``R(result) = R(exp(theta/2)) R(Q)``, i.e. the
-    measured body axes are the true ones turned by ``theta``. The product is written as the 4x4
-    left-multiplication matrix of ``Q`` (one gather) times ``exp(theta / 2)``: a few numpy calls for
-    the whole fleet instead of a dozen column expressions.
+    ``R(result) = R(exp(theta/2)) R(Q)``: the measured body axes are the true ones turned by ``theta`` (rad).
     """
-    d = rotation_vector_quaternion(theta)
-    L = Q[:, _IDX]
-    L *= _SGN
-    out = np.matmul(L, d[:, :, None])[:, :, 0]
-    out /= np.sqrt((out * out).sum(axis=1))[:, None]
-    return out
+    return quat_normalized(quat_product(Q, rotation_vector_quaternion(theta)))
 
 
-def add_noise(row: np.ndarray, noise: np.ndarray, sigmas: tuple[float, float, float, float]) -> None:
-    """Turn a true [p, v, Q, w] row (N, 13) into a measurement in place, from a standard normal (4, N, 3).
+@law
+def take_sample(p, truth, noise, row, j) -> None:
+    """The measurement of vehicle ``j`` into row ``j`` of ``row`` (N, 13): the true [p, v, Q, w] of ``truth``
+    plus the noise ``sigma (.) noise[:, j]`` of this sample (``noise`` standard normal (4, N, 3)).
 
-    ``sigmas`` = (position m, velocity m/s, attitude rad, rate rad/s); a zero sigma leaves its block
-    untouched (bit for bit).
+    A zero sigma leaves its signal untouched, bit for bit (the noise is not added, not even as 0 n).
     """
-    sp, sv, sa, sw = sigmas
-    if sp > 0.0:
-        row[:, _P] += sp * noise[0]
-    if sv > 0.0:
-        row[:, _V] += sv * noise[1]
-    if sa > 0.0:
-        row[:, _Q] = perturb_attitude(row[:, _Q], sa * noise[2])
-    if sw > 0.0:
-        row[:, _W] += sw * noise[3]
+    pos = vec3(truth.true_position, j)
+    vel = vec3(truth.true_velocity, j)
+    Q = vec4(truth.true_quaternion, j)
+    w = vec3(truth.true_angular_velocity, j)
+    if p.position_noise > 0.0:
+        pos = add3(pos, scale3(p.position_noise, vec3(noise[0], j)))
+    if p.velocity_noise > 0.0:
+        vel = add3(vel, scale3(p.velocity_noise, vec3(noise[1], j)))
+    if p.attitude_noise > 0.0:
+        Q = perturb_attitude(Q, scale3(p.attitude_noise, vec3(noise[2], j)))
+    if p.rate_noise > 0.0:
+        w = add3(w, scale3(p.rate_noise, vec3(noise[3], j)))
+    put3_at(row, j, 0, pos)
+    put3_at(row, j, 3, vel)
+    put4_at(row, j, 6, Q)
+    put3_at(row, j, 10, w)
+
+
+class SensorParams(NamedTuple):
+    position_noise: float  # m, sigma_p
+    velocity_noise: float  # m/s, sigma_v
+    attitude_noise: float  # rad, sigma_a
+    rate_noise: float  # rad/s, sigma_w
+    delay_steps: int  # d
+    sample_every: int  # s
+
+
+class SensorState(NamedTuple):
+    rng: np.random.Generator  # PCG64(seed): the noise stream
+    k: np.ndarray  # int64 (1,) the current point
+    noise_k: np.ndarray  # int64 (1,) the point whose draw ``noise`` holds (-1: none)
+    noise: np.ndarray  # (4, N, 3) the standard normal draw of the newest sample
+    buffer: np.ndarray  # (delay_steps + 1, N, 13) ring buffer of held samples; slot k % (d + 1) is point k
+
+
+class SensorInputs(NamedTuple):
+    true_position: np.ndarray  # (N, 3) m
+    true_velocity: np.ndarray  # (N, 3) m/s
+    true_quaternion: np.ndarray  # (N, 4)
+    true_angular_velocity: np.ndarray  # (N, 3) rad/s
+
+
+class SensorOutputs(NamedTuple):
+    position: np.ndarray
+    velocity: np.ndarray
+    quaternion: np.ndarray
+    angular_velocity: np.ndarray
+
+
+class SensorWork(NamedTuple):
+    pass
+
+
+class SensorData(NamedTuple):
+    params: SensorParams
+    state: SensorState
+    inputs: SensorInputs
+    outputs: SensorOutputs
+    work: SensorWork
+
+
+@law
+def sensor_point(d: SensorData) -> None:
+    """Point ``k``: a new sample (``k % sample_every == 0``, one draw per point) or the held one into slot
+    ``k % (d + 1)`` of the ring buffer; the sample of point ``max(k - d, 0)`` to the outputs."""
+    p, s, y = d.params, d.state, d.outputs
+    k = s.k[0]
+    buf = s.buffer
+    size = buf.shape[0]
+    n = buf.shape[1]
+    row = buf[k % size]
+    if k % p.sample_every == 0:
+        if s.noise_k[0] != k:  # one draw per sampling point, reused if the point is processed again
+            fill_normal(s.rng, s.noise)
+            s.noise_k[0] = k
+        for j in rows(0, n):
+            take_sample(p, d.inputs, s.noise, row, j)
+    elif size > 1:  # hold (with one slot, the slot already holds the last sample)
+        last = buf[(k - 1) % size]
+        for j in rows(0, n):
+            row_copy(row, j, last)
+    src = buf[max(k - p.delay_steps, 0) % size]
+    for j in rows(0, n):
+        put3(y.position, j, vec3_at(src, j, 0))
+        put3(y.velocity, j, vec3_at(src, j, 3))
+        put4(y.quaternion, j, vec4_at(src, j, 6))
+        put3(y.angular_velocity, j, vec3_at(src, j, 10))
+
+
+@law
+def sensor_initialize(d: SensorData, t0: float) -> int:
+    """The measurement of point 0 from the inputs at t0 (the component restarts the stream from the seed)."""
+    s = d.state
+    s.k[0] = 0
+    s.noise_k[0] = -1
+    s.noise.fill(0.0)
+    s.buffer.fill(0.0)
+    sensor_point(d)
+    return 0
+
+
+@law
+def sensor_step(d: SensorData, t: float, h: float) -> int:
+    """The measurement of the current point from the inputs at ``t``, then on to the next point."""
+    sensor_point(d)
+    d.state.k[0] += 1
+    return 0
+
+
+dispatch.register(SensorData, sensor_initialize, sensor_step)
 
 
 class SensorModel(Component):
@@ -99,15 +211,15 @@ class SensorModel(Component):
     Timing: ``FEEDTHROUGH = True``, ``OUTPUTS_AT = "start"`` (like a controller): ``do_step(t, h)`` reads
     the plant at ``t`` and writes the measurement that the controllers use at ``t``; in the Gauss-Seidel
     order it goes **before** the controllers (``sensor, outer, inner, plant, leader``).
-    ``exit_initialization_mode()`` computes the measurement of point 0, and the ``do_step(t0, h)`` that
-    follows recomputes it with the same noise draw (the point is the same), then advances to point 1.
-    ``delay_steps`` and ``sample_every`` count the sensor's own steps (rate 1: communication steps).
+    ``exit_initialization_mode()`` restarts the noise stream from ``seed`` and computes the measurement
+    of point 0, and the ``do_step(t0, h)`` that follows recomputes it with the same noise draw (the
+    point is the same), then advances to point 1. ``delay_steps`` and ``sample_every`` count the
+    sensor's own steps (rate 1: communication steps).
     """
 
     KIND = "sensor"
     FEEDTHROUGH = True
     OUTPUTS_AT = "start"
-    STATE = ("_rng", "_k", "_noise", "_noise_k", "_buffer")
     PARAMETERS = (
         ParameterSpec("n_agents", 6, "1", "number of followers N", kind="int", minimum=1),
         ParameterSpec("position_noise", 0.0, "m", "standard deviation of the position noise", minimum=0.0),
@@ -142,46 +254,30 @@ class SensorModel(Component):
             ]
         return out
 
-    def _validate_parameters(self) -> None:
-        p = self.params
-        self._sigmas = (p["position_noise"], p["velocity_noise"], p["attitude_noise"], p["rate_noise"])
-        self._noisy = any(s > 0.0 for s in self._sigmas)
-
-    # --- lifecycle --------------------------------------------------------------------------------
-    def _initialize(self, t0: float) -> None:
+    def _build(self) -> SensorData:
         p = self.params
         n = p["n_agents"]
-        self._rng = np.random.Generator(np.random.PCG64(p["seed"]))
-        self._k = 0
-        self._noise = np.zeros((4, n, 3))
-        self._noise_k = -1
-        self._buffer = np.zeros((p["delay_steps"] + 1, n, 13))
-        self._process_point()
+        params = SensorParams(
+            float(p["position_noise"]),
+            float(p["velocity_noise"]),
+            float(p["attitude_noise"]),
+            float(p["rate_noise"]),
+            int(p["delay_steps"]),
+            int(p["sample_every"]),
+        )
+        self._seeded = np.random.PCG64(p["seed"]).state
+        state = SensorState(
+            rng=np.random.Generator(np.random.PCG64(p["seed"])),
+            k=np.zeros(1, dtype=np.int64),
+            noise_k=np.full(1, -1, dtype=np.int64),
+            noise=np.zeros((4, n, 3)),
+            buffer=np.zeros((p["delay_steps"] + 1, n, ROW_SIZE)),
+        )
+        return SensorData(
+            params, state, self.ports(SensorInputs, "input"), self.ports(SensorOutputs, "output"), SensorWork()
+        )
 
-    def _step(self, t: float, h: float) -> None:
-        self._process_point()
-        self._k += 1
-
-    def _process_point(self) -> None:
-        """Measurement of the current point ``_k`` from the current inputs -> buffer -> delayed outputs."""
-        p = self.params
-        k = self._k
-        buf = self._buffer
-        size = buf.shape[0]
-        slot = k % size
-        if k % p["sample_every"] == 0:
-            if self._noise_k != k:  # one draw per sampling point, reused if the point is processed again
-                self._noise = self._rng.standard_normal(self._noise.shape)
-                self._noise_k = k
-            row = buf[slot]
-            inp = self.inputs
-            for name, sl in _SIGNALS:
-                row[:, sl] = inp[INPUT_NAMES[name]]
-            if self._noisy:
-                add_noise(row, self._noise, self._sigmas)
-        elif size > 1:
-            buf[slot] = buf[(k - 1) % size]  # hold (with size 1 the slot already holds the last sample)
-        src = buf[max(k - p["delay_steps"], 0) % size]
-        out = self.outputs
-        for name, sl in _SIGNALS:
-            out[name][...] = src[:, sl]
+    def exit_initialization_mode(self) -> None:
+        """Restart the noise stream from ``seed``, then the measurement of point 0 (FMI exitInitializationMode)."""
+        self.kernel_data.state.rng.bit_generator.state = self._seeded
+        super().exit_initialization_mode()

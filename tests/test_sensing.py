@@ -1,4 +1,7 @@
-"""Tests of the measurement model (components/sensing.py): noise statistics, delay, hold, seeding, timing."""
+"""Tests of the measurement model (components/sensing.py): noise statistics, delay, hold, seeding, timing.
+
+Every test runs in both modes of the laws (``QUADFLEET_NUMBA=0`` for the numpy path).
+"""
 
 from __future__ import annotations
 
@@ -11,6 +14,8 @@ from quadfleet.components import quaternion as quat
 from quadfleet.components.interface import Component, ParameterSpec, var
 from quadfleet.components.plant import QuadrotorPlant
 from quadfleet.components.sensing import SensorModel, perturb_attitude, rotation_vector_quaternion
+from quadfleet.components.vec import quat as quaternion_of
+from quadfleet.components.vec import vector
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.errors import ScenarioError
@@ -43,7 +48,8 @@ def outputs(s: SensorModel) -> dict[str, np.ndarray]:
 
 
 def log_map(Q: np.ndarray) -> np.ndarray:
-    """Rotation vector theta with exp(theta / 2) = Q (eta >= 0 branch)."""
+    """Rotation vector theta with exp(theta / 2) = Q (eta >= 0 branch), row-wise."""
+    Q = np.atleast_2d(Q)
     Q = np.where(Q[:, 3:4] < 0.0, -Q, Q)
     v = Q[:, :3]
     s = np.linalg.norm(v, axis=1)
@@ -51,27 +57,49 @@ def log_map(Q: np.ndarray) -> np.ndarray:
     return v * np.where(s > 0, angle / np.where(s > 0, s, 1.0), 2.0)[:, None]
 
 
-# --- pure functions -------------------------------------------------------------------------------------
-def test_rotation_vector_quaternion_is_exact():
-    theta = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, -2.0, 0.0], [1.0, 2.0, -0.5]])
-    Q = rotation_vector_quaternion(theta)
-    np.testing.assert_array_equal(Q[0], [0.0, 0.0, 0.0, 1.0])
-    np.testing.assert_allclose(Q[1], [math.sin(0.15), 0.0, 0.0, math.cos(0.15)], rtol=0, atol=1e-16)
-    np.testing.assert_allclose(Q[2], [0.0, -math.sin(1.0), 0.0, math.cos(1.0)], rtol=0, atol=1e-16)
-    np.testing.assert_allclose(np.linalg.norm(Q, axis=1), 1.0, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(log_map(Q), theta, rtol=0, atol=1e-14)
+def vec_of(a) -> object:
+    """A 3- or 4-vector of floats in the form the laws take in this mode."""
+    a = [float(x) for x in a]
+    return vector(*a) if len(a) == 3 else quaternion_of(vector(*a[:3]), a[3])
+
+
+def values(v) -> np.ndarray:
+    """A law's vector result as a flat array (a tuple compiled, a (k, 1) array on the numpy path)."""
+    return np.asarray(v, dtype=float).ravel()
+
+
+# --- the laws, called with floats ------------------------------------------------------------------------
+def test_rotation_vector_quaternion_by_hand():
+    assert values(rotation_vector_quaternion(vec_of([0.0, 0.0, 0.0]))).tolist() == [0.0, 0.0, 0.0, 1.0]
+    cases = {
+        (0.3, 0.0, 0.0): [math.sin(0.15), 0.0, 0.0, math.cos(0.15)],
+        (0.0, -2.0, 0.0): [0.0, -math.sin(1.0), 0.0, math.cos(1.0)],
+    }
+    for theta, want in cases.items():
+        np.testing.assert_allclose(values(rotation_vector_quaternion(vec_of(theta))), want, rtol=0, atol=1e-16)
+    theta = [1.0, 2.0, -0.5]
+    Q = values(rotation_vector_quaternion(vec_of(theta)))
+    assert abs(np.linalg.norm(Q) - 1.0) < 1e-15
+    np.testing.assert_allclose(log_map(Q)[0], theta, rtol=0, atol=1e-14)
+
+
+def test_perturb_attitude_composes_yaws():
+    """About the body z axis of a yaw attitude, the error rotation adds to the yaw angle."""
+    got = values(perturb_attitude(vec_of(quat.yaw(0.7)), vec_of([0.0, 0.0, 0.2])))
+    np.testing.assert_allclose(got, quat.yaw(0.9), rtol=0, atol=2e-16)
 
 
 def test_perturb_attitude_is_the_corrected_product_and_a_body_rotation():
     rng = np.random.default_rng(0)
-    Q = quat.normalize(rng.normal(size=(5, 4)))
-    theta = rng.normal(size=(5, 3)) * 0.2
-    Qm = perturb_attitude(Q, theta)
-    D = rotation_vector_quaternion(theta)
-    np.testing.assert_allclose(Qm, quat.normalize(quat.product(Q, D)), rtol=0, atol=1e-15)
-    # R(Q (x) D) = R(D) R(Q): the measured body axes are the true ones turned by theta
-    np.testing.assert_allclose(quat.rotation(Qm), quat.rotation(D) @ quat.rotation(Q), rtol=0, atol=1e-14)
-    np.testing.assert_allclose(log_map(quat.product(quat.inverse(Q), Qm)), theta, rtol=0, atol=1e-13)
+    for _ in range(5):
+        Q = quat.normalize(rng.normal(size=4))
+        theta = rng.normal(size=3) * 0.2
+        Qm = values(perturb_attitude(vec_of(Q), vec_of(theta)))
+        D = values(rotation_vector_quaternion(vec_of(theta)))
+        np.testing.assert_allclose(Qm, quat.normalize(quat.product(Q, D)), rtol=0, atol=1e-15)
+        # R(Q (x) D) = R(D) R(Q): the measured body axes are the true ones turned by theta
+        np.testing.assert_allclose(quat.rotation(Qm), quat.rotation(D) @ quat.rotation(Q), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(log_map(quat.product(quat.inverse(Q), Qm))[0], theta, rtol=0, atol=1e-13)
 
 
 # --- noise statistics -------------------------------------------------------------------------------------
@@ -134,6 +162,21 @@ def test_signals_use_separate_draws(noise_samples):
     assert abs(np.mean(a * b)) < 4.0 / math.sqrt(a.size)
 
 
+def test_the_noise_is_the_seeded_standard_normal_stream():
+    """Sample k's position noise is sigma times block 0 of the k-th (4, N, 3) standard normal draw of
+    PCG64(seed): one whole array per sample, in the order position, velocity, attitude, rate."""
+    n, sigma = 3, 0.25
+    truth = {"position": np.zeros((n, 3))}
+    s = make(truth, n_agents=n, seed=99, position_noise=sigma, rate_noise=0.5, sample_every=2)
+    stream = np.random.Generator(np.random.PCG64(99))
+    for k in range(40):
+        s.do_step(k * 0.01, 0.01)
+        if k % 2 == 0:
+            draw = stream.standard_normal((4, n, 3))
+        np.testing.assert_array_equal(s.outputs["position"], sigma * draw[0])
+        np.testing.assert_array_equal(s.outputs["angular_velocity"], 0.5 * draw[3])
+
+
 # --- delay and sample-and-hold (exact) -----------------------------------------------------------------
 def ramp(k: int, n: int = 2) -> dict[str, np.ndarray]:
     """A distinct, exactly representable input for every point k (the quaternion is a unit yaw)."""
@@ -146,11 +189,11 @@ def ramp(k: int, n: int = 2) -> dict[str, np.ndarray]:
     }
 
 
-def drive(s: SensorModel, steps: int) -> list[dict[str, np.ndarray]]:
+def drive(s: SensorModel, steps: int, k0: int = 0) -> list[dict[str, np.ndarray]]:
     """Feed ramp(k) at point k (as the plant would) and collect the outputs of every do_step."""
     seen = []
     n = s.params["n_agents"]
-    for k in range(steps):
+    for k in range(k0, k0 + steps):
         for name, value in ramp(k, n).items():
             s.set_input(f"true_{name}", value)
         s.do_step(k * 0.001, 0.001)
@@ -174,9 +217,9 @@ def test_delay_shift_is_exact_with_noise():
     kw = dict(n_agents=3, seed=4, **SIGMA)
     plain = drive(make(ramp(0, 3), **kw), 80)
     delayed = drive(make(ramp(0, 3), delay_steps=6, **kw), 80)
-    for k in range(6, 80):
+    for k in range(80):
         for name in SIGNALS:
-            np.testing.assert_array_equal(delayed[k][name], plain[k - 6][name])
+            np.testing.assert_array_equal(delayed[k][name], plain[max(k - 6, 0)][name])
     held = drive(make(ramp(0, 3), sample_every=5, **kw), 80)
     for k in range(80):
         for name in SIGNALS:
@@ -197,6 +240,17 @@ def test_zero_noise_zero_delay_is_the_identity_bit_for_bit():
         s.do_step(k * 0.01, 0.01)
         for name in SIGNALS:
             assert s.outputs[name].tobytes() == truth[name].tobytes(), name
+
+
+def test_a_zero_sigma_leaves_its_signal_untouched():
+    truth = random_truth(np.random.default_rng(8), 4)
+    truth["velocity"][0, 1] = -0.0
+    s = make(truth, n_agents=4, seed=3, position_noise=0.1, attitude_noise=0.01)
+    for k in range(10):
+        s.do_step(k * 0.01, 0.01)
+        for name in ("velocity", "angular_velocity"):
+            assert s.outputs[name].tobytes() == truth[name].tobytes(), name
+        assert not np.array_equal(s.outputs["position"], truth["position"])
 
 
 # --- seeding, initialisation and state ------------------------------------------------------------------
@@ -229,42 +283,70 @@ def test_initialisation_and_first_step_share_the_point_zero_draw():
     assert not np.array_equal(s.outputs["position"], at_init["position"])
 
 
-def test_snapshot_restore_round_trip():
-    s = make(ramp(0, 3), n_agents=3, seed=8, delay_steps=4, sample_every=3, **SIGMA)
+def test_snapshot_restore_continues_the_same_stream():
+    kw = dict(n_agents=3, seed=8, delay_steps=4, sample_every=3, **SIGMA)
+    s = make(ramp(0, 3), **kw)
     drive(s, 20)
     snap = s.get_state()
-
-    def continue_from(k0: int, steps: int) -> list[dict[str, np.ndarray]]:
-        seen = []
-        for k in range(k0, k0 + steps):
-            for name, value in ramp(k, 3).items():
-                s.set_input(f"true_{name}", value)
-            s.do_step(k * 0.001, 0.001)
-            seen.append(outputs(s))
-        return seen
-
-    first = continue_from(20, 25)
+    first = drive(s, 25, k0=20)
     s.set_state(snap)
-    again = continue_from(20, 25)
-    for x, y in zip(first, again):
+    again = drive(s, 25, k0=20)
+    other = make(ramp(0, 3), **kw)  # a fresh instance restored from the snapshot
+    other.set_state(snap)
+    elsewhere = drive(other, 25, k0=20)
+    for x, y, z in zip(first, again, elsewhere):
+        for name in SIGNALS:
+            np.testing.assert_array_equal(x[name], y[name])
+            np.testing.assert_array_equal(x[name], z[name])
+    # the snapshot is a copy: stepping after it does not change it
+    s.set_state(snap)
+    assert [o["position"].tolist() for o in drive(s, 25, k0=20)] == [o["position"].tolist() for o in first]
+
+
+def test_reinitialisation_restarts_the_stream():
+    s = make(ramp(0, 3), n_agents=3, seed=12, **SIGMA)
+    a = drive(s, 30)
+    s.enter_initialization_mode(0.0)
+    for name, value in ramp(0, 3).items():
+        s.set_input(f"true_{name}", value)
+    s.exit_initialization_mode()
+    b = drive(s, 30)
+    for x, y in zip(a, b):
         for name in SIGNALS:
             np.testing.assert_array_equal(x[name], y[name])
 
 
 @pytest.mark.parametrize(
-    "params, message",
+    "params, field, value, message",
     [
-        ({"position_noise": -0.1}, ">= 0"),
-        ({"delay_steps": -1}, ">= 0"),
-        ({"delay_steps": 1.5}, "integer"),
-        ({"sample_every": 0}, ">= 1"),
-        ({"seed": "a"}, "integer"),
-        ({"attitude_noise": float("nan")}, "finite"),
+        ({"position_noise": -0.1}, "position_noise", -0.1, ">= 0"),
+        ({"rate_noise": "x"}, "rate_noise", "x", "number"),
+        ({"delay_steps": -1}, "delay_steps", -1, ">= 0"),
+        ({"delay_steps": 1.5}, "delay_steps", 1.5, "integer"),
+        ({"sample_every": 0}, "sample_every", 0, ">= 1"),
+        ({"seed": "a"}, "seed", "a", "integer"),
+        ({"n_agents": 0}, "n_agents", 0, ">= 1"),
+        ({"gain": 1.0}, "gain", 1.0, "unknown parameter"),
     ],
 )
-def test_bad_parameters(params, message):
-    with pytest.raises(ScenarioError, match=message):
+def test_bad_parameters_name_the_field_and_value(params, field, value, message):
+    with pytest.raises(ScenarioError, match=message) as info:
         SensorModel("sensor", params)
+    assert info.value.field == f"sensor.{field}"
+    assert info.value.value == value
+
+
+def test_a_nan_sigma_is_rejected():
+    with pytest.raises(ScenarioError, match="finite") as info:
+        SensorModel("sensor", {"attitude_noise": float("nan")})
+    assert info.value.field == "sensor.attitude_noise" and math.isnan(info.value.value)
+
+
+def test_ports_and_timing_class():
+    s = SensorModel("sensor", {"n_agents": 2})
+    assert set(s.inputs) == {f"true_{k}" for k in SIGNALS} and set(s.outputs) == set(SIGNALS)
+    assert s.variable("quaternion").shape == (2, 4) and s.variable("true_angular_velocity").unit == "rad/s"
+    assert SensorModel.FEEDTHROUGH is True and SensorModel.OUTPUTS_AT == "start"
 
 
 # --- in the co-simulation graph -----------------------------------------------------------------------
@@ -307,20 +389,12 @@ def sensed_system(delay: int) -> tuple[Master, QuadrotorPlant, Recorder]:
 
 
 def test_in_gauss_seidel_order_the_controller_sees_the_plant_at_the_same_time():
-    master, plant, ctrl = sensed_system(delay=0)
-    master.initialize(0.0)
-    truth = []
-    for _ in range(40):
-        truth.append(plant.outputs["position"].copy())
-        master.step()
-    for k in range(40):
-        np.testing.assert_array_equal(ctrl.seen[k], truth[k])
-    master2, plant2, ctrl2 = sensed_system(delay=3)
-    master2.initialize(0.0)
-    truth2 = []
-    for _ in range(40):
-        truth2.append(plant2.outputs["position"].copy())
-        master2.step()
-    for k in range(40):
-        np.testing.assert_array_equal(ctrl2.seen[k], truth2[max(k - 3, 0)])
-    assert SensorModel.FEEDTHROUGH is True and SensorModel.OUTPUTS_AT == "start"
+    for delay in (0, 3):
+        master, plant, ctrl = sensed_system(delay)
+        master.initialize(0.0)
+        truth = []
+        for _ in range(40):
+            truth.append(plant.outputs["position"].copy())
+            master.step()
+        for k in range(40):
+            np.testing.assert_array_equal(ctrl.seen[k], truth[max(k - delay, 0)])
