@@ -1,4 +1,4 @@
-"""Actuator model between the controllers and the plant: saturation, motor lag, loss of thrust (issue 7, item 3).
+"""Actuator model between the controllers and the plant: saturation, motor lag, loss of thrust (docs/faults.md).
 
 The commanded actuation ``u`` (thrust vector ``U`` (N, 3) in force actuation, thrust ``T`` (N,) in thrust
 actuation, and torque ``Gamma`` (N, 3)) passes three stages, in this order, every step:
@@ -25,22 +25,180 @@ actuation, and torque ``Gamma`` (N, 3)) passes three stages, in this order, ever
 Every stage keeps the applied values inside the saturation set (a ball or a box: convex, and the lag's
 mean and the loss factor are convex combinations with points of the set or with 0 for the upper
 bounds). With every limit 0, ``motor_time_constant = 0`` and no loss, the outputs are the inputs bit for
-bit (the stages are skipped).
+bit (the stages are skipped). The laws run compiled or on numpy columns (``quadfleet.components.kernel``).
 """
 
 from __future__ import annotations
 
-import math
+from typing import NamedTuple
 
 import numpy as np
 
+from quadfleet.components import dispatch
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
+from quadfleet.components.kernel import inline_law, law, rows
+from quadfleet.components.vec import dot3, put3, scale3, vec3
 from quadfleet.errors import ScenarioError
 
 #: the thrust "limit" of a vehicle without one in the ball saturation (finite, so that its square is)
 NO_LIMIT = 1e150
 #: a step starting within this of ``loss_time`` counts as starting at it (grid times are float sums)
 TIME_EPS = 1e-9
+
+
+# --- laws -----------------------------------------------------------------------------------------------
+@inline_law
+def saturate_ball(U, radius):
+    """``U`` scaled along its own direction to ``|U| <= radius``: ``U radius / sqrt(max(|U|^2, radius^2))``.
+
+    The factor is exactly 1 inside the ball (``sqrt(fl(x^2)) = x`` in IEEE arithmetic), so such a vector
+    is returned unchanged, and there is no division by zero at ``U = 0``. ``radius`` finite and > 0 (use
+    :data:`NO_LIMIT` for an unlimited vehicle).
+    """
+    return scale3(radius / np.sqrt(np.maximum(dot3(U, U), radius * radius)), U)
+
+
+@inline_law
+def saturate_box(x, lower, upper):
+    """``x`` clipped to ``[lower, upper]`` (infinite bounds allowed)."""
+    return np.minimum(np.maximum(x, lower), upper)
+
+
+@law
+def lag_coefficients(tau: float, h: float):
+    """``(a, beta)`` of the exact first-order lag over one step: ``a = exp(-h/tau)``, ``beta = (tau/h)(1 - a)``.
+
+    ``m(t + h) = c + (m - c) a`` and the step mean ``c + (m - c) beta`` (module docstring); ``1 - a`` as
+    ``-expm1(-h/tau)``, accurate for ``h << tau``.
+    """
+    return np.exp(-h / tau), (tau / h) * (-np.expm1(-h / tau))
+
+
+@inline_law
+def motor_lag(c, m, a, beta):
+    """``tau m_dot = c - m`` over one step with ``c`` held: ``(step mean, m(t + h))`` from ``m = m(t)``."""
+    d = m - c
+    return c + beta * d, c + a * d
+
+
+class ActuatorParams(NamedTuple):
+    thrust_mode: bool  # True: thrust T (N,); False: thrust vector U (N, 3)
+    saturate_thrust: bool  # some thrust limit is set
+    saturate_torque: bool  # some torque limit is set
+    ball_radius: np.ndarray  # (N,) N, largest |U| (NO_LIMIT where none)
+    thrust_lower: np.ndarray  # (N,) N, smallest T (-inf where none)
+    thrust_upper: np.ndarray  # (N,) N, largest T (inf where none)
+    torque_lower: np.ndarray  # (N, 3) N m (-inf where none)
+    torque_upper: np.ndarray  # (N, 3) N m (inf where none)
+    time_constant: float  # s, tau (0: no lag)
+    loss: bool  # a loss of thrust is scripted
+    loss_index: int  # 0-based follower
+    loss_time: float  # s
+    loss_factor: float  # 1 - loss_fraction
+
+
+class ActuatorState(NamedTuple):
+    motor_thrust_vector: np.ndarray  # (N, 3) N, m of U (force actuation; (0, 3) otherwise)
+    motor_thrust: np.ndarray  # (N,) N, m of T (thrust actuation; (0,) otherwise)
+    motor_torque: np.ndarray  # (N, 3) N m
+
+
+class ActuatorInputs(NamedTuple):
+    commanded_thrust_vector: np.ndarray  # (N, 3) or (0, 3)
+    commanded_thrust: np.ndarray  # (N,) or (0,)
+    commanded_torque: np.ndarray  # (N, 3)
+
+
+class ActuatorOutputs(NamedTuple):
+    thrust_vector: np.ndarray  # (N, 3) or (0, 3)
+    thrust: np.ndarray  # (N,) or (0,)
+    torque: np.ndarray  # (N, 3)
+
+
+class ActuatorWork(NamedTuple):
+    lag: np.ndarray  # (3,) [h, a, beta]: the lag coefficients of the last step size (h = NaN: none yet)
+
+
+class ActuatorData(NamedTuple):
+    params: ActuatorParams
+    state: ActuatorState
+    inputs: ActuatorInputs
+    outputs: ActuatorOutputs
+    work: ActuatorWork
+
+
+@law
+def actuate(d: ActuatorData, t: float, a: float, beta: float, lagged: bool) -> None:
+    """The actuation applied over ``[t, t + h)`` into the outputs and the motor states at ``t + h``.
+
+    Saturation, then (``lagged``) the lag with coefficients ``a``, ``beta`` from the motor states, else
+    the saturated command itself (``tau = 0``, or initialisation: the motors start at the command), then
+    the loss of thrust if it is active at ``t``.
+    """
+    p, s, u, y = d.params, d.state, d.inputs, d.outputs
+    n = u.commanded_torque.shape[0]
+    for j in rows(0, n):
+        if p.thrust_mode:
+            c = u.commanded_thrust[j]
+            if p.saturate_thrust:
+                c = saturate_box(c, p.thrust_lower[j], p.thrust_upper[j])
+            applied, m = c, c
+            if lagged:
+                applied, m = motor_lag(c, s.motor_thrust[j], a, beta)
+            y.thrust[j] = applied
+            s.motor_thrust[j] = m
+        else:
+            U = vec3(u.commanded_thrust_vector, j)
+            if p.saturate_thrust:
+                U = saturate_ball(U, p.ball_radius[j])
+            if lagged:
+                for i in range(3):
+                    applied, m = motor_lag(U[i], s.motor_thrust_vector[j, i], a, beta)
+                    y.thrust_vector[j, i] = applied
+                    s.motor_thrust_vector[j, i] = m
+            else:
+                put3(y.thrust_vector, j, U)
+                put3(s.motor_thrust_vector, j, U)
+        for i in range(3):
+            g = u.commanded_torque[j, i]
+            if p.saturate_torque:
+                g = saturate_box(g, p.torque_lower[j, i], p.torque_upper[j, i])
+            applied, m = g, g
+            if lagged:
+                applied, m = motor_lag(g, s.motor_torque[j, i], a, beta)
+            y.torque[j, i] = applied
+            s.motor_torque[j, i] = m
+    if p.loss and t >= p.loss_time - TIME_EPS:
+        v = p.loss_index
+        if p.thrust_mode:
+            y.thrust[v] = y.thrust[v] * p.loss_factor
+        else:
+            for i in range(3):
+                y.thrust_vector[v, i] = y.thrust_vector[v, i] * p.loss_factor
+
+
+@law
+def actuators_initialize(d: ActuatorData, t0: float) -> int:
+    """The saturated command at t0 (with the loss if active), and the motor states set to it."""
+    actuate(d, t0, 0.0, 0.0, False)
+    return 0
+
+
+@law
+def actuators_step(d: ActuatorData, t: float, h: float) -> int:
+    """The actuation over ``[t, t + h)`` from the command at ``t``; the motor states advanced to ``t + h``."""
+    p, w = d.params, d.work
+    lagged = p.time_constant > 0.0
+    if lagged and w.lag[0] != h:
+        a, beta = lag_coefficients(p.time_constant, h)
+        w.lag[0] = h
+        w.lag[1] = a
+        w.lag[2] = beta
+    actuate(d, t, w.lag[1], w.lag[2], lagged)
+    return 0
+
+
+dispatch.register(ActuatorData, actuators_initialize, actuators_step)
 
 
 def _per_agent(field: str, value: np.ndarray, n: int, row: tuple[int, ...]) -> np.ndarray:
@@ -57,32 +215,6 @@ def _per_agent(field: str, value: np.ndarray, n: int, row: tuple[int, ...]) -> n
 def _limit(values: np.ndarray) -> np.ndarray:
     """0 (no limit) -> inf, so that the clipping expressions need no special case."""
     return np.where(values > 0.0, values, np.inf)
-
-
-def saturate_thrust_vector(U: np.ndarray, thrust_max: np.ndarray) -> np.ndarray:
-    """``U`` (N, 3) scaled to ``|U_j| <= thrust_max_j`` along its own direction (a new array).
-
-    ``scale = T_max / sqrt(max(|U|^2, T_max^2))``: exactly 1 inside the ball (``sqrt(fl(x^2)) = x`` in
-    IEEE arithmetic), so such a vector is returned unchanged, and no division by zero at ``U = 0``.
-    ``thrust_max`` (N,) finite and > 0 (use :data:`NO_LIMIT` for an unlimited vehicle).
-    """
-    n2 = (U * U).sum(axis=1)
-    scale = thrust_max / np.sqrt(np.maximum(n2, thrust_max * thrust_max))
-    return U * scale[:, None]
-
-
-def saturate_box(x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Entry-wise clip to ``[lower, upper]`` (infinite bounds allowed): a new array."""
-    return np.minimum(np.maximum(x, lower), upper)
-
-
-def lag_coefficients(tau: float, h: float) -> tuple[float, float]:
-    """(a, beta) of the exact first-order lag over one step: ``a = exp(-h/tau)``, ``beta = (tau/h)(1 - a)``.
-
-    ``m(t + h) = c + (m - c) a`` and the step mean ``c + (m - c) beta`` (module docstring).
-    """
-    a = math.exp(-h / tau)
-    return a, (tau / h) * (-math.expm1(-h / tau))
 
 
 class ActuatorModel(Component):
@@ -105,7 +237,6 @@ class ActuatorModel(Component):
     KIND = "actuators"
     FEEDTHROUGH = True
     OUTPUTS_AT = "start"
-    STATE = ("_m_thrust", "_m_torque")
     PARAMETERS = (
         ParameterSpec("n_agents", 6, "1", "number of followers N", kind="int", minimum=1),
         ParameterSpec(
@@ -156,8 +287,7 @@ class ActuatorModel(Component):
         p["thrust_max"] = _per_agent(f("thrust_max"), p["thrust_max"], n, ())
         p["thrust_min"] = _per_agent(f("thrust_min"), p["thrust_min"], n, ())
         p["torque_max"] = _per_agent(f("torque_max"), p["torque_max"], n, (3,))
-        force = p["actuation"] == "force"
-        if force and np.any(p["thrust_min"] > 0.0):
+        if p["actuation"] == "force" and np.any(p["thrust_min"] > 0.0):
             raise ScenarioError(
                 f("thrust_min"),
                 p["thrust_min"].tolist(),
@@ -175,26 +305,14 @@ class ActuatorModel(Component):
             raise ScenarioError(f("loss_vehicle"), p["loss_vehicle"], f"followers run from 1 to {n} (0 = none)")
         if p["loss_fraction"] > 1.0:
             raise ScenarioError(f("loss_fraction"), p["loss_fraction"], "must be between 0 and 1")
-        self._force = force
-        self._thrust_upper = _limit(p["thrust_max"])
-        self._ball_radius = np.where(capped, p["thrust_max"], NO_LIMIT)
-        self._thrust_lower = np.where(p["thrust_min"] > 0.0, p["thrust_min"], -np.inf)
-        self._torque_upper = _limit(p["torque_max"])
-        self._torque_lower = -self._torque_upper
-        self._sat_thrust = bool(np.any(capped) or np.any(p["thrust_min"] > 0.0))
-        self._sat_torque = bool(np.any(p["torque_max"] > 0.0))
-        self._tau = p["motor_time_constant"]
-        self._loss = p["loss_vehicle"] > 0 and p["loss_fraction"] > 0.0
-        self._loss_index = p["loss_vehicle"] - 1
-        self._loss_factor = 1.0 - p["loss_fraction"]
-        self._thrust_name = "thrust_vector" if force else "thrust"
-        self._command_name = f"commanded_{self._thrust_name}"
-        self._h_cached: float | None = None
-        self._coeffs = (0.0, 0.0)
+
+    @property
+    def _thrust_name(self) -> str:
+        return "thrust_vector" if self.params["actuation"] == "force" else "thrust"
 
     def _declare(self) -> list[Variable]:
         n = self.params["n_agents"]
-        if self._force:
+        if self.params["actuation"] == "force":
             shape, desc = (n, 3), "thrust vector U = T R(Q)^T e3"
         else:
             shape, desc = (n,), "collective thrust T along -b3"
@@ -205,58 +323,49 @@ class ActuatorModel(Component):
             var("torque", "output", (n, 3), "N.m", "applied body torque Gamma", start=0.0),
         ]
 
-    # --- the stages (pure given the parameters) -------------------------------------------------------
-    def saturated(self, thrust: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Stage 1: the commands limited to the healthy motors' set (the inputs themselves if no limit)."""
-        if self._sat_thrust:
-            if self._force:
-                thrust = saturate_thrust_vector(thrust, self._ball_radius)
-            else:
-                thrust = saturate_box(thrust, self._thrust_lower, self._thrust_upper)
-        if self._sat_torque:
-            torque = saturate_box(torque, self._torque_lower, self._torque_upper)
-        return thrust, torque
-
-    def _lag(self, h: float) -> tuple[float, float]:
-        if h != self._h_cached:
-            self._coeffs = lag_coefficients(self._tau, h)
-            self._h_cached = h
-        return self._coeffs
-
-    def _loss_active(self, t: float) -> bool:
-        return self._loss and t >= self.params["loss_time"] - TIME_EPS
-
-    # --- lifecycle ----------------------------------------------------------------------------------
-    def _initialize(self, t0: float) -> None:
-        thrust, torque = self.saturated(self.inputs[self._command_name], self.inputs["commanded_torque"])
-        self._m_thrust = np.array(thrust, dtype=float)
-        self._m_torque = np.array(torque, dtype=float)
-        self._write(t0, thrust, torque)
-
-    def _step(self, t: float, h: float) -> None:
-        thrust, torque = self.saturated(self.inputs[self._command_name], self.inputs["commanded_torque"])
-        if self._tau > 0.0:
-            a, beta = self._lag(h)
-            d_thrust = self._m_thrust - thrust
-            d_torque = self._m_torque - torque
-            applied_thrust = thrust + beta * d_thrust
-            applied_torque = torque + beta * d_torque
-            self._m_thrust = thrust + a * d_thrust
-            self._m_torque = torque + a * d_torque
-            thrust, torque = applied_thrust, applied_torque
-        else:
-            np.copyto(self._m_thrust, thrust)
-            np.copyto(self._m_torque, torque)
-        self._write(t, thrust, torque)
-
-    def _write(self, t: float, thrust: np.ndarray, torque: np.ndarray) -> None:
-        out = self.outputs
-        out[self._thrust_name][...] = thrust
-        out["torque"][...] = torque
-        if self._loss_active(t):
-            out[self._thrust_name][self._loss_index] *= self._loss_factor
+    def _build(self) -> ActuatorData:
+        p = self.params
+        n = p["n_agents"]
+        force = p["actuation"] == "force"
+        capped = p["thrust_max"] > 0.0
+        torque_upper = _limit(p["torque_max"])
+        params = ActuatorParams(
+            thrust_mode=not force,
+            saturate_thrust=bool(np.any(capped) or np.any(p["thrust_min"] > 0.0)),
+            saturate_torque=bool(np.any(p["torque_max"] > 0.0)),
+            ball_radius=np.where(capped, p["thrust_max"], NO_LIMIT),
+            thrust_lower=np.where(p["thrust_min"] > 0.0, p["thrust_min"], -np.inf),
+            thrust_upper=_limit(p["thrust_max"]),
+            torque_lower=-torque_upper,
+            torque_upper=torque_upper,
+            time_constant=float(p["motor_time_constant"]),
+            loss=bool(p["loss_vehicle"] > 0 and p["loss_fraction"] > 0.0),
+            loss_index=max(int(p["loss_vehicle"]) - 1, 0),
+            loss_time=float(p["loss_time"]),
+            loss_factor=1.0 - float(p["loss_fraction"]),
+        )
+        state = ActuatorState(
+            motor_thrust_vector=np.zeros((n if force else 0, 3)),
+            motor_thrust=np.zeros(0 if force else n),
+            motor_torque=np.zeros((n, 3)),
+        )
+        absent = {
+            "commanded_thrust_vector": np.zeros((0, 3)),
+            "commanded_thrust": np.zeros(0),
+            "thrust_vector": np.zeros((0, 3)),
+            "thrust": np.zeros(0),
+        }
+        return ActuatorData(
+            params,
+            state,
+            self.ports(ActuatorInputs, "input", absent),
+            self.ports(ActuatorOutputs, "output", absent),
+            ActuatorWork(np.array([np.nan, 0.0, 0.0])),
+        )
 
     # --- inspection -----------------------------------------------------------------------------------
     def motor_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the lag states m(t) (thrust, torque) at the current time."""
-        return self._m_thrust.copy(), self._m_torque.copy()
+        s = self.kernel_data.state
+        thrust = s.motor_thrust_vector if self.params["actuation"] == "force" else s.motor_thrust
+        return thrust.copy(), s.motor_torque.copy()

@@ -1,4 +1,7 @@
-"""Tests of the actuator model (components/actuators.py): saturation, exact motor lag, loss of thrust."""
+"""Tests of the actuator model (components/actuators.py): saturation, exact motor lag, loss of thrust.
+
+Every test runs in both modes of the laws (``QUADFLEET_NUMBA=0`` for the numpy path).
+"""
 
 from __future__ import annotations
 
@@ -7,20 +10,30 @@ import math
 import numpy as np
 import pytest
 
-from quadfleet.components.actuators import ActuatorModel, lag_coefficients, saturate_thrust_vector
+from quadfleet.components.actuators import (
+    ActuatorModel,
+    lag_coefficients,
+    motor_lag,
+    saturate_ball,
+    saturate_box,
+)
 from quadfleet.components.interface import Component, ParameterSpec, var
 from quadfleet.components.plant import QuadrotorPlant
+from quadfleet.components.vec import vector
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.errors import ScenarioError
 
 
+def thrust_name(act: ActuatorModel) -> str:
+    return "thrust_vector" if act.params["actuation"] == "force" else "thrust"
+
+
 def make(thrust=None, torque=None, **params) -> ActuatorModel:
     act = ActuatorModel("actuators", params)
-    name = "commanded_thrust_vector" if act.params["actuation"] == "force" else "commanded_thrust"
     act.enter_initialization_mode(0.0)
     if thrust is not None:
-        act.set_input(name, thrust)
+        act.set_input(f"commanded_{thrust_name(act)}", thrust)
     if torque is not None:
         act.set_input("commanded_torque", torque)
     act.exit_initialization_mode()
@@ -28,26 +41,48 @@ def make(thrust=None, torque=None, **params) -> ActuatorModel:
 
 
 def step(act: ActuatorModel, k: int, h: float, thrust=None, torque=None) -> tuple[np.ndarray, np.ndarray]:
-    name = "commanded_thrust_vector" if act.params["actuation"] == "force" else "commanded_thrust"
     if thrust is not None:
-        act.set_input(name, thrust)
+        act.set_input(f"commanded_{thrust_name(act)}", thrust)
     if torque is not None:
         act.set_input("commanded_torque", torque)
     act.do_step(k * h, h)
-    out = act.outputs["thrust_vector" if act.params["actuation"] == "force" else "thrust"]
-    return out.copy(), act.outputs["torque"].copy()
+    return act.outputs[thrust_name(act)].copy(), act.outputs["torque"].copy()
 
 
-# --- saturation ------------------------------------------------------------------------------------------
+def values(v) -> np.ndarray:
+    """A law's vector result as a flat array (a tuple compiled, a (3, 1) array on the numpy path)."""
+    return np.asarray(v, dtype=float).ravel()
+
+
+# --- the laws, called with floats ------------------------------------------------------------------------
 def test_ball_saturation_by_hand():
-    U = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 20.0], [0.0, 0.0, 0.0], [1.0, 2.0, 2.0]])
-    out = saturate_thrust_vector(U, np.array([2.5, 12.0, 1.0, 3.0]))
-    np.testing.assert_allclose(out[0], [1.5, 2.0, 0.0], rtol=1e-15)  # |U| = 5 -> 2.5 along U
-    np.testing.assert_allclose(out[1], [0.0, 0.0, 12.0], rtol=1e-15)
-    assert out[2].tobytes() == U[2].tobytes()  # zero: no division by zero
-    assert out[3].tobytes() == U[3].tobytes()  # |U| = 3 = limit: unchanged bit for bit
+    np.testing.assert_allclose(values(saturate_ball(vector(3.0, 4.0, 0.0), 2.5)), [1.5, 2.0, 0.0], rtol=1e-15)
+    np.testing.assert_allclose(values(saturate_ball(vector(0.0, 0.0, 20.0), 12.0)), [0.0, 0.0, 12.0], rtol=1e-15)
+    zero = values(saturate_ball(vector(0.0, -0.0, 0.0), 1.0))  # no division by zero
+    assert zero.tobytes() == np.array([0.0, -0.0, 0.0]).tobytes()
+    on = values(saturate_ball(vector(1.0, 2.0, 2.0), 3.0))  # |U| = 3 = limit: unchanged bit for bit
+    assert on.tobytes() == np.array([1.0, 2.0, 2.0]).tobytes()
+    huge = values(saturate_ball(vector(1e100, 0.0, 0.0), 1e150))  # NO_LIMIT: unchanged
+    assert huge.tolist() == [1e100, 0.0, 0.0]
 
 
+def test_box_saturation_by_hand():
+    assert float(saturate_box(5.0, 1.0, 3.0)) == 3.0
+    assert float(saturate_box(-5.0, 1.0, 3.0)) == 1.0
+    assert float(saturate_box(2.0, -math.inf, math.inf)) == 2.0
+    assert float(saturate_box(-1e300, -math.inf, 3.0)) == -1e300
+
+
+def test_lag_coefficients_and_one_step_by_hand():
+    a, beta = lag_coefficients(0.05, 0.001)
+    assert float(a) == pytest.approx(math.exp(-0.02), rel=1e-15)
+    assert float(beta) == pytest.approx(50.0 * (1.0 - math.exp(-0.02)), rel=1e-13)
+    assert a < beta < 1.0  # the step mean lies between the end points
+    mean, end = motor_lag(10.0, 4.0, 0.5, 0.75)  # m - c = -6
+    assert float(mean) == 10.0 - 0.75 * 6.0 and float(end) == 10.0 - 0.5 * 6.0
+
+
+# --- saturation through the component ---------------------------------------------------------------------
 @pytest.mark.parametrize("tau", [0.0, 0.03])
 def test_force_saturation_never_exceeded(tau):
     rng = np.random.default_rng(0)
@@ -113,16 +148,10 @@ def test_identity_when_everything_is_off_bit_for_bit():
 
 
 # --- motor lag ------------------------------------------------------------------------------------------
-def test_lag_coefficients():
-    a, beta = lag_coefficients(0.05, 0.001)
-    assert a == pytest.approx(math.exp(-0.02), rel=1e-15)
-    assert beta == pytest.approx(50.0 * (1.0 - math.exp(-0.02)), rel=1e-13)
-    # the step mean lies between the end points: a < beta < 1
-    assert a < beta < 1.0
-
-
 @pytest.mark.parametrize("actuation", ["force", "thrust"])
-def test_lag_step_response_exact(actuation):
+def test_lag_step_response_against_the_closed_form(actuation):
+    """A step of the command from 0 to c: m(t) = c (1 - exp(-t/tau)), the applied value its exact step mean,
+    and the delivered impulse the integral of the continuous response."""
     tau, h, c = 0.05, 0.001, 10.0
     n = 2
     shape = (n, 3) if actuation == "force" else (n,)
@@ -135,12 +164,24 @@ def test_lag_step_response_exact(actuation):
         mean = c * (1.0 - (tau / h) * math.exp(-k * h / tau) * (1.0 - math.exp(-h / tau)))
         np.testing.assert_allclose(u, mean, rtol=1e-12)
         np.testing.assert_allclose(g, -mean, rtol=1e-12)
-        m_thrust, _ = act.motor_state()
+        m_thrust, m_torque = act.motor_state()
         np.testing.assert_allclose(m_thrust, c * (1.0 - math.exp(-(k + 1) * h / tau)), rtol=1e-12)
+        np.testing.assert_allclose(m_torque, -c * (1.0 - math.exp(-(k + 1) * h / tau)), rtol=1e-12)
         total += float(np.ravel(u)[0]) * h
     T = 400 * h
-    # impulse delivered = integral of the continuous lag response
     assert total == pytest.approx(c * (T - tau * (1.0 - math.exp(-T / tau))), rel=1e-12)
+
+
+def test_lag_follows_a_change_of_step_size():
+    """The lag coefficients follow h: two steps of h equal one of 2 h for the motor state."""
+    c, tau = 5.0, 0.02
+    one = make(np.zeros((1, 3)), n_agents=1, motor_time_constant=tau)
+    two = make(np.zeros((1, 3)), n_agents=1, motor_time_constant=tau)
+    step(one, 0, 0.002, np.full((1, 3), c))
+    step(two, 0, 0.001, np.full((1, 3), c))
+    step(two, 1, 0.001)
+    np.testing.assert_allclose(one.motor_state()[0], two.motor_state()[0], rtol=1e-14)
+    np.testing.assert_allclose(one.motor_state()[0], c * (1.0 - math.exp(-0.002 / tau)), rtol=1e-13)
 
 
 def test_lag_starts_at_the_initial_command_and_saturates_first():
@@ -150,7 +191,7 @@ def test_lag_starts_at_the_initial_command_and_saturates_first():
     u, _ = step(act, 0, 0.001, U0, np.zeros((6, 3)))
     np.testing.assert_allclose(u[:, 2], 12.0, rtol=1e-15)
     u, _ = step(act, 1, 0.001, np.zeros((6, 3)), np.zeros((6, 3)))  # decays from the saturated value
-    a, beta = lag_coefficients(0.1, 0.001)
+    beta = (0.1 / 0.001) * (1.0 - math.exp(-0.001 / 0.1))
     np.testing.assert_allclose(u[:, 2], 12.0 * beta, rtol=1e-12)
 
 
@@ -174,58 +215,75 @@ def test_loss_applied_exactly_from_its_time(loss_time, first_k):
 def test_loss_in_thrust_mode_after_saturation():
     act = make(np.full(3, 50.0), n_agents=3, actuation="thrust", thrust_max=20.0, loss_vehicle=3, loss_fraction=0.25)
     np.testing.assert_allclose(act.outputs["thrust"], [20.0, 20.0, 15.0])  # (1 - 0.25) * 20 from t0 = loss_time
+    u, _ = step(act, 0, 0.01, np.full(3, 50.0))
+    np.testing.assert_allclose(u, [20.0, 20.0, 15.0])
+
+
+def test_loss_keeps_the_degraded_range():
+    """The loss acts after saturation and lag: the degraded vehicle stays in (1 - f) [T_min, T_max]."""
+    rng = np.random.default_rng(5)
+    act = make(n_agents=2, actuation="thrust", thrust_min=1.0, thrust_max=10.0, motor_time_constant=0.01,
+               loss_vehicle=1, loss_fraction=0.4)  # fmt: skip
+    for k in range(1000):
+        u, _ = step(act, k, 0.001, rng.normal(5.0, 20.0, 2))
+        assert 0.6 * 1.0 <= u[0] <= 0.6 * 10.0 and 1.0 <= u[1] <= 10.0
 
 
 # --- state, validation ----------------------------------------------------------------------------------
 def test_snapshot_restore_round_trip():
     rng = np.random.default_rng(4)
     commands = [(rng.normal(size=(6, 3)) * 20, rng.normal(size=(6, 3))) for _ in range(60)]
-    act = make(
-        n_agents=6,
-        thrust_max=15.0,
-        torque_max=0.5,
-        motor_time_constant=0.02,
-        loss_vehicle=1,
-        loss_time=0.035,
-        loss_fraction=0.5,
-    )
+    kw = dict(n_agents=6, thrust_max=15.0, torque_max=0.5, motor_time_constant=0.02, loss_vehicle=1,
+              loss_time=0.035, loss_fraction=0.5)  # fmt: skip
+    act = make(**kw)
     for k in range(30):
         step(act, k, 0.001, *commands[k])
     snap = act.get_state()
     first = [step(act, k, 0.001, *commands[k]) for k in range(30, 60)]
     act.set_state(snap)
     again = [step(act, k, 0.001, *commands[k]) for k in range(30, 60)]
-    for (u1, g1), (u2, g2) in zip(first, again):
+    other = make(**kw)  # a fresh instance restored from the snapshot
+    other.set_state(snap)
+    elsewhere = [step(other, k, 0.001, *commands[k]) for k in range(30, 60)]
+    for (u1, g1), (u2, g2), (u3, g3) in zip(first, again, elsewhere):
         np.testing.assert_array_equal(u1, u2)
         np.testing.assert_array_equal(g1, g2)
+        np.testing.assert_array_equal(u1, u3)
+        np.testing.assert_array_equal(g1, g3)
 
 
 @pytest.mark.parametrize(
-    "params, message",
+    "params, field, value, message",
     [
-        ({"thrust_min": 1.0}, "thrust actuation only"),
-        ({"actuation": "thrust", "thrust_min": 5.0, "thrust_max": 4.0}, "exceeds thrust_max"),
-        ({"thrust_max": [1.0, 2.0]}, "expected a number"),
-        ({"torque_max": [[1.0, 1.0]]}, "expected a number"),
-        ({"thrust_max": -1.0}, ">= 0"),
-        ({"loss_vehicle": 7}, "1 to 6"),
-        ({"loss_fraction": 1.5}, "between 0 and 1"),
-        ({"loss_fraction": -0.5}, ">= 0"),
-        ({"motor_time_constant": -0.1}, ">= 0"),
-        ({"actuation": "rotor"}, "one of"),
+        ({"thrust_min": 1.0}, "thrust_min", [1.0] * 6, "thrust actuation only"),
+        ({"actuation": "thrust", "thrust_min": 5.0, "thrust_max": 4.0}, "thrust_min", [5.0] * 6, "exceeds thrust_max"),
+        ({"thrust_max": [1.0, 2.0]}, "thrust_max", [1.0, 2.0], "expected a number"),
+        ({"torque_max": [[1.0, 1.0]]}, "torque_max", [[1.0, 1.0]], "expected a number"),
+        ({"thrust_max": -1.0}, "thrust_max", -1.0, ">= 0"),
+        ({"loss_vehicle": 7}, "loss_vehicle", 7, "1 to 6"),
+        ({"loss_fraction": 1.5}, "loss_fraction", 1.5, "between 0 and 1"),
+        ({"loss_fraction": -0.5}, "loss_fraction", -0.5, ">= 0"),
+        ({"motor_time_constant": -0.1}, "motor_time_constant", -0.1, ">= 0"),
+        ({"actuation": "rotor"}, "actuation", "rotor", "one of"),
+        ({"loss_time": "soon"}, "loss_time", "soon", "number"),
     ],
 )
-def test_bad_parameters(params, message):
-    with pytest.raises(ScenarioError, match=message):
+def test_bad_parameters_name_the_field_and_value(params, field, value, message):
+    with pytest.raises(ScenarioError, match=message) as info:
         ActuatorModel("actuators", params)
+    assert info.value.field == f"actuators.{field}"
+    got = info.value.value
+    assert (got.tolist() if isinstance(got, np.ndarray) else got) == value
 
 
 def test_port_names_and_timing_class():
     f = ActuatorModel("a", {})
-    assert {v.name for v in f.variables if v.causality == "input"} == {"commanded_thrust_vector", "commanded_torque"}
+    assert set(f.inputs) == {"commanded_thrust_vector", "commanded_torque"}
     assert set(f.outputs) == {"thrust_vector", "torque"}
     t = ActuatorModel("a", {"actuation": "thrust"})
+    assert set(t.inputs) == {"commanded_thrust", "commanded_torque"}
     assert set(t.outputs) == {"thrust", "torque"} and t.variable("thrust").shape == (6,)
+    assert t.variable("commanded_torque").unit == "N.m"
     assert ActuatorModel.FEEDTHROUGH is True and ActuatorModel.OUTPUTS_AT == "start"
 
 
