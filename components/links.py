@@ -1,4 +1,4 @@
-"""Stochastic and scripted communication-link failures of the formation graph (issue 7, item 1).
+"""Stochastic and scripted communication-link failures of the formation graph (docs/faults.md).
 
 Every communication link of the graph is a two-state (up/down) Markov chain advanced on the
 communication grid ``t_k = t0 + k h``:
@@ -19,20 +19,23 @@ A link delivers iff its chain is up and no schedule row covers the time. With ``
 undirected edge is one chain (both directions fail together); with ``symmetric = false`` every
 directed entry ``a_ij`` (receiver i, sender j) is its own chain.
 
-Randomness: one ``numpy.random.Generator(PCG64(seed))`` owned by the component; every step draws one
-uniform per chain, in a fixed order (edges first: the upper triangle in row-major order, or every
-off-diagonal entry in row-major order when directed; then the leader links by follower number), even
-when every rate is 0. The sequence of states is therefore a function of ``seed``, the graph and the
-step only, independent of every other component and of the rates of the other chains.
+Randomness: one ``numpy.random.Generator(PCG64(seed))`` owned by the component (in the kernel data's
+``state``); every step draws one uniform per chain as one array, in a fixed order (edges first: the
+upper triangle in row-major order, or every off-diagonal entry in row-major order when directed; then
+the leader links by follower number), even when every rate is 0. The sequence of states is therefore a
+function of ``seed``, the graph and the step only, independent of every other component and of the
+rates of the other chains. The laws run compiled or on numpy columns (``quadfleet.components.kernel``).
 """
 
 from __future__ import annotations
 
-import math
+from typing import NamedTuple
 
 import numpy as np
 
+from quadfleet.components import dispatch
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
+from quadfleet.components.kernel import fill_uniform, inline_law, law, rows, scatter_add, select
 from quadfleet.errors import ScenarioError
 
 #: grid times are sums of floating-point steps: a schedule boundary within this of a grid point is on it
@@ -40,7 +43,7 @@ TIME_EPS = 1e-9
 
 
 def _ring(n: int) -> list[list[float]]:
-    """Undirected ring 1-2-...-n-1 (the default graph of spec §1.4 for n = 6)."""
+    """Undirected ring 1-2-...-n-1 (the default graph for n = 6)."""
     A = np.zeros((n, n))
     idx = np.arange(n)
     A[idx, (idx + 1) % n] = 1.0
@@ -48,46 +51,143 @@ def _ring(n: int) -> list[list[float]]:
     return A.tolist()
 
 
-def transition_probability(rate: float, h: float) -> float:
-    """1 - exp(-rate h): probability that a link with the given rate (1/s) switches within one step."""
-    return -math.expm1(-rate * h)
+def edge_chains(adjacency: np.ndarray, symmetric: bool) -> np.ndarray:
+    """The Markov chains of the follower graph: (E, 2) int64, the (row, col) entry of each chain (0-based).
 
-
-def edge_chains(adjacency: np.ndarray, symmetric: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The Markov chains of the follower graph and the matrix entries each one drives.
-
-    Returns ``(pairs, entry_rows, entry_cols)``: ``pairs`` (E, 2) the (row, col) of each chain (0-based:
-    upper triangle row-major if ``symmetric``, every nonzero off-diagonal entry row-major otherwise),
-    ``entry_rows``/``entry_cols`` (E,) or (2E,) the entries of ``link_active`` of chain ``c`` at
-    positions ``c`` (and ``E + c`` for the mirrored entry when symmetric).
+    ``symmetric``: the upper triangle in row-major order (chain c also drives the mirrored entry (col,
+    row)); otherwise every nonzero off-diagonal entry in row-major order.
     """
     A = np.asarray(adjacency) != 0.0
     if symmetric:
-        rows, cols = np.nonzero(np.triu(A, 1))
-        pairs = np.stack([rows, cols], axis=1)
-        return pairs, np.concatenate([rows, cols]), np.concatenate([cols, rows])
-    off = A & ~np.eye(A.shape[0], dtype=bool)
-    rows, cols = np.nonzero(off)
-    return np.stack([rows, cols], axis=1), rows, cols
+        chosen = np.triu(A, 1)
+    else:
+        chosen = A & ~np.eye(A.shape[0], dtype=bool)
+    r, c = np.nonzero(chosen)
+    return np.stack([r, c], axis=1).astype(np.int64)
 
 
-def markov_update(up: np.ndarray, uniforms: np.ndarray, p_fail: float, p_repair: float) -> np.ndarray:
-    """One grid step of independent two-state chains: up stays up iff u >= p_fail; down recovers iff u < p_repair.
+# --- laws -----------------------------------------------------------------------------------------------
+@law
+def transition_probability(rate: float, h: float):
+    """``1 - exp(-rate h)`` (as ``-expm1(-rate h)``): the probability that a chain of this rate (1/s)
+    switches within one step."""
+    return -np.expm1(-rate * h)
 
-    ``up`` bool (M,), ``uniforms`` (M,) in [0, 1): a new bool array.
-    """
-    return np.where(up, uniforms >= p_fail, uniforms < p_repair)
+
+@inline_law
+def markov_update(up, u, p_fail, p_repair):
+    """One grid step of a two-state chain from a uniform ``u`` in [0, 1): an up link stays up iff
+    ``u >= p_fail``, a down link recovers iff ``u < p_repair``."""
+    return select(up, u >= p_fail, u < p_repair)
 
 
-def scripted_down(schedule: np.ndarray, incidence: np.ndarray, t: float) -> np.ndarray:
-    """Which chains a schedule forces down at grid time ``t`` (bool (M,)).
+@inline_law
+def scripted(start, end, t):
+    """1.0 if a schedule row ``[start, end)`` covers grid time ``t`` (a boundary within :data:`TIME_EPS` of
+    ``t`` counts as reached), else 0.0."""
+    return select(np.logical_and(start <= t + TIME_EPS, t < end - TIME_EPS), 1.0, 0.0)
 
-    ``schedule`` (R, 4) rows ``[t_start, t_end, i, j]``; ``incidence`` (R, M) bool, row r marks the
-    chain of schedule row r. Row r is active on ``[t_start, t_end)`` (boundaries within ``TIME_EPS`` of
-    ``t`` count as reached).
-    """
-    active = (schedule[:, 0] <= t + TIME_EPS) & (t < schedule[:, 1] - TIME_EPS)
-    return active @ incidence
+
+class LinkParams(NamedTuple):
+    entry_rows: np.ndarray  # int64 (E,): edge chain c drives link_active[entry_rows[c], entry_cols[c]]
+    entry_cols: np.ndarray  # int64 (E,)
+    mirrored: bool  # symmetric: chain c also drives link_active[entry_cols[c], entry_rows[c]]
+    pinned: np.ndarray  # int64 (L,): the follower of leader chain l
+    failure_rate: float  # 1/s
+    repair_rate: float
+    leader_failure_rate: float
+    leader_repair_rate: float
+    schedule_start: np.ndarray  # (R,) s
+    schedule_end: np.ndarray  # (R,) s
+    schedule_chain: np.ndarray  # int64 (R,): the chain of each row (edges 0..E-1, leader links E..E+L-1)
+
+
+class LinkState(NamedTuple):
+    rng: np.random.Generator  # PCG64(seed): one uniform per chain per step
+    up: np.ndarray  # bool (E,) the edge chains, without the schedule
+    leader_up: np.ndarray  # bool (L,) the leader chains
+
+
+class LinkOutputs(NamedTuple):
+    link_active: np.ndarray  # (N, N)
+    leader_link_active: np.ndarray  # (N,)
+
+
+class LinkInputs(NamedTuple):
+    pass
+
+
+class LinkWork(NamedTuple):
+    uniforms: np.ndarray  # (E + L,) the step's draws
+    down: np.ndarray  # (E + L,) the number of schedule rows forcing each chain down
+    probabilities: np.ndarray  # (5,) [h, p_f, p_r, leader p_f, leader p_r] of the last step size (h = NaN: none)
+
+
+class LinkData(NamedTuple):
+    params: LinkParams
+    state: LinkState
+    inputs: LinkInputs
+    outputs: LinkOutputs
+    work: LinkWork
+
+
+@law
+def write_links(d: LinkData, t: float) -> None:
+    """The outputs at grid time ``t``: 1 where a chain is up and no schedule row covers ``t``, else 0."""
+    p, s, w, y = d.params, d.state, d.work, d.outputs
+    ne = s.up.shape[0]
+    nl = s.leader_up.shape[0]
+    nr = p.schedule_chain.shape[0]
+    for c in rows(0, ne + nl):
+        w.down[c] = 0.0
+    if nr > 0:
+        for r in rows(0, nr):
+            scatter_add(w.down, p.schedule_chain[r], scripted(p.schedule_start[r], p.schedule_end[r], t))
+    down_edges, down_leader = w.down[:ne], w.down[ne:]
+    for c in rows(0, ne):
+        value = select(np.logical_and(s.up[c], down_edges[c] == 0.0), 1.0, 0.0)
+        y.link_active[p.entry_rows[c], p.entry_cols[c]] = value
+        if p.mirrored:
+            y.link_active[p.entry_cols[c], p.entry_rows[c]] = value
+    for c in rows(0, nl):
+        y.leader_link_active[p.pinned[c]] = select(np.logical_and(s.leader_up[c], down_leader[c] == 0.0), 1.0, 0.0)
+
+
+@law
+def links_initialize(d: LinkData, t0: float) -> int:
+    """Every chain up (the component restarts the stream from the seed); the outputs at t0."""
+    s = d.state
+    for c in rows(0, s.up.shape[0]):
+        s.up[c] = True
+    for c in rows(0, s.leader_up.shape[0]):
+        s.leader_up[c] = True
+    write_links(d, t0)
+    return 0
+
+
+@law
+def links_step(d: LinkData, t: float, h: float) -> int:
+    """One uniform per chain (edges, then leader links), every chain one grid step on; the outputs at t + h."""
+    p, s, w = d.params, d.state, d.work
+    prob = w.probabilities
+    if prob[0] != h:
+        prob[0] = h
+        prob[1] = transition_probability(p.failure_rate, h)
+        prob[2] = transition_probability(p.repair_rate, h)
+        prob[3] = transition_probability(p.leader_failure_rate, h)
+        prob[4] = transition_probability(p.leader_repair_rate, h)
+    ne = s.up.shape[0]
+    fill_uniform(s.rng, w.uniforms)
+    u_edges, u_leader = w.uniforms[:ne], w.uniforms[ne:]
+    for c in rows(0, ne):
+        s.up[c] = markov_update(s.up[c], u_edges[c], prob[1], prob[2])
+    for c in rows(0, s.leader_up.shape[0]):
+        s.leader_up[c] = markov_update(s.leader_up[c], u_leader[c], prob[3], prob[4])
+    write_links(d, t + h)
+    return 0
+
+
+dispatch.register(LinkData, links_initialize, links_step)
 
 
 class LinkNetwork(Component):
@@ -102,13 +202,13 @@ class LinkNetwork(Component):
 
     Timing: a discrete-time stochastic process, ``FEEDTHROUGH = False``, ``OUTPUTS_AT = "end"`` (like
     the plant and the leader): in the Gauss-Seidel order it goes **after** the controllers so that they
-    read the link state at ``t_k`` (docs/faults.md). Every link is up at ``t0`` unless scripted down.
+    read the link state at ``t_k`` (docs/faults.md). Every link is up at ``t0`` unless scripted down;
+    ``exit_initialization_mode()`` restarts the random stream from ``seed``.
     """
 
     KIND = "links"
     FEEDTHROUGH = False
     OUTPUTS_AT = "end"
-    STATE = ("_rng", "_up", "_leader_up")
     PARAMETERS = (
         ParameterSpec("n_agents", 6, "1", "number of followers N", kind="int", minimum=1),
         ParameterSpec("adjacency", _ring(6), "1", "0/1 follower adjacency a_ij (N, N)", kind="array"),
@@ -173,33 +273,6 @@ class LinkNetwork(Component):
             if j > 0 and A[i - 1, j - 1] == 0.0:
                 raise ScenarioError(where, row, f"{i}-{j} is not an edge of the graph")
         p["schedule"] = S
-        self._setup()
-
-    def _setup(self) -> None:
-        """Chain layout and the schedule's incidence matrix (constants for the run)."""
-        p = self.params
-        pairs, self._ent_rows, self._ent_cols = edge_chains(p["adjacency"], p["symmetric"])
-        self._n_edges = len(pairs)
-        self._mirrored = bool(p["symmetric"])  # each chain drives entries (i, j) and (j, i)
-        self._pinned = np.flatnonzero(p["pinning"] > 0.0)
-        self._n_leader = len(self._pinned)
-        # schedule row -> chain (edges 0..E-1, leader links E..E+L-1)
-        chain_of_pair = {(int(r), int(c)): k for k, (r, c) in enumerate(pairs)}
-        leader_chain = {int(j): self._n_edges + k for k, j in enumerate(self._pinned)}
-        S = p["schedule"]
-        inc = np.zeros((len(S), self._n_edges + self._n_leader), dtype=bool)
-        for r, (_, _, i, j) in enumerate(S):
-            i, j = int(i) - 1, int(j) - 1
-            if j < 0:
-                inc[r, leader_chain[i]] = True
-            elif p["symmetric"]:
-                inc[r, chain_of_pair[(min(i, j), max(i, j))]] = True
-            else:
-                inc[r, chain_of_pair[(i, j)]] = True
-        self._incidence = inc
-        self._scripted = len(S) > 0
-        self._h_cached: float | None = None
-        self._probs = (0.0, 0.0, 0.0, 0.0)
 
     def _declare(self) -> list[Variable]:
         n = self.params["n_agents"]
@@ -208,48 +281,50 @@ class LinkNetwork(Component):
             var("leader_link_active", "output", (n,), "1", "1 where follower j hears the leader", start=1.0),
         ]
 
-    # --- lifecycle --------------------------------------------------------------------------------
-    def _initialize(self, t0: float) -> None:
-        self._rng = np.random.Generator(np.random.PCG64(self.params["seed"]))
-        self._up = np.ones(self._n_edges, dtype=bool)
-        self._leader_up = np.ones(self._n_leader, dtype=bool)
-        self._write(t0)
+    def _build(self) -> LinkData:
+        p = self.params
+        symmetric = bool(p["symmetric"])
+        pairs = edge_chains(p["adjacency"], symmetric)
+        pinned = np.flatnonzero(p["pinning"] > 0.0).astype(np.int64)
+        ne, nl = len(pairs), len(pinned)
+        # schedule row -> chain (edges 0..E-1, leader links E..E+L-1)
+        chain_of_pair = {(int(r), int(c)): k for k, (r, c) in enumerate(pairs)}
+        leader_chain = {int(j): ne + k for k, j in enumerate(pinned)}
+        S = p["schedule"]
+        chains = []
+        for _, _, i, j in S:
+            i, j = int(i) - 1, int(j) - 1
+            if j < 0:
+                chains.append(leader_chain[i])
+            else:
+                chains.append(chain_of_pair[(min(i, j), max(i, j)) if symmetric else (i, j)])
+        params = LinkParams(
+            entry_rows=np.ascontiguousarray(pairs[:, 0]),
+            entry_cols=np.ascontiguousarray(pairs[:, 1]),
+            mirrored=symmetric,
+            pinned=pinned,
+            failure_rate=float(p["failure_rate"]),
+            repair_rate=float(p["repair_rate"]),
+            leader_failure_rate=float(p["leader_failure_rate"]),
+            leader_repair_rate=float(p["leader_repair_rate"]),
+            schedule_start=np.ascontiguousarray(S[:, 0], dtype=float),
+            schedule_end=np.ascontiguousarray(S[:, 1], dtype=float),
+            schedule_chain=np.array(chains, dtype=np.int64),
+        )
+        self._seeded = np.random.PCG64(p["seed"]).state
+        state = LinkState(
+            np.random.Generator(np.random.PCG64(p["seed"])), np.ones(ne, dtype=bool), np.ones(nl, dtype=bool)
+        )
+        work = LinkWork(np.zeros(ne + nl), np.zeros(ne + nl), np.array([np.nan, 0.0, 0.0, 0.0, 0.0]))
+        return LinkData(params, state, LinkInputs(), self.ports(LinkOutputs, "output"), work)
 
-    def _probabilities(self, h: float) -> tuple[float, float, float, float]:
-        if h != self._h_cached:
-            p = self.params
-            self._probs = (
-                transition_probability(p["failure_rate"], h),
-                transition_probability(p["repair_rate"], h),
-                transition_probability(p["leader_failure_rate"], h),
-                transition_probability(p["leader_repair_rate"], h),
-            )
-            self._h_cached = h
-        return self._probs
-
-    def _step(self, t: float, h: float) -> None:
-        pf, pr, lpf, lpr = self._probabilities(h)
-        ne = self._n_edges
-        u = self._rng.random(ne + self._n_leader)
-        self._up = markov_update(self._up, u[:ne], pf, pr)
-        self._leader_up = markov_update(self._leader_up, u[ne:], lpf, lpr)
-        self._write(t + h)
-
-    def _write(self, t: float) -> None:
-        """Outputs at grid time t from the chain states and the schedule."""
-        ne = self._n_edges
-        if self._scripted:
-            down = scripted_down(self.params["schedule"], self._incidence, t)
-            edges = self._up & ~down[:ne]
-            leader = self._leader_up & ~down[ne:]
-        else:
-            edges, leader = self._up, self._leader_up
-        if self._mirrored:
-            edges = np.concatenate([edges, edges])
-        self.outputs["link_active"][self._ent_rows, self._ent_cols] = edges
-        self.outputs["leader_link_active"][self._pinned] = leader
+    def exit_initialization_mode(self) -> None:
+        """Restart the random stream from ``seed``, then every link up (FMI exitInitializationMode)."""
+        self.kernel_data.state.rng.bit_generator.state = self._seeded
+        super().exit_initialization_mode()
 
     # --- inspection -------------------------------------------------------------------------------
     def chain_states(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the Markov states (edges in chain order, leader links by follower), without the schedule."""
-        return self._up.copy(), self._leader_up.copy()
+        s = self.kernel_data.state
+        return s.up.copy(), s.leader_up.copy()

@@ -1,4 +1,7 @@
-"""Tests of the link-failure process (components/links.py): Markov statistics, schedule, seeding, state."""
+"""Tests of the link-failure process (components/links.py): Markov statistics, schedule, seeding, state.
+
+Every test runs in both modes of the laws (``QUADFLEET_NUMBA=0`` for the numpy path).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +10,13 @@ import math
 import numpy as np
 import pytest
 
-from quadfleet.components.links import LinkNetwork, edge_chains, markov_update, transition_probability
+from quadfleet.components.links import (
+    LinkNetwork,
+    edge_chains,
+    markov_update,
+    scripted,
+    transition_probability,
+)
 from quadfleet.errors import ScenarioError
 
 
@@ -51,24 +60,36 @@ def sojourns(series: np.ndarray, value: bool) -> np.ndarray:
     return lengths[x[starts] == int(value)]
 
 
-# --- pure functions -----------------------------------------------------------------------------------
+# --- the laws, called with floats ------------------------------------------------------------------------
 def test_transition_probability_and_update_by_hand():
-    assert transition_probability(0.0, 0.01) == 0.0
-    assert transition_probability(2.0, 0.01) == pytest.approx(1.0 - math.exp(-0.02), rel=1e-15)
-    up = np.array([True, True, False, False])
-    u = np.array([0.05, 0.5, 0.05, 0.5])
+    assert float(transition_probability(0.0, 0.01)) == 0.0
+    assert float(transition_probability(2.0, 0.01)) == pytest.approx(1.0 - math.exp(-0.02), rel=1e-15)
     # up: fails iff u < p_f = 0.1; down: recovers iff u < p_r = 0.2
-    np.testing.assert_array_equal(markov_update(up, u, 0.1, 0.2), [False, True, True, False])
+    cases = [(True, 0.05, False), (True, 0.1, True), (True, 0.5, True), (False, 0.05, True), (False, 0.2, False)]
+    for up, u, want in cases:
+        assert bool(markov_update(up, u, 0.1, 0.2)) is want, (up, u)
+    # rates 0: p_f = 0 never fails (u >= 0 always), p_r = 0 never recovers (u < 0 never)
+    assert bool(markov_update(True, 0.0, 0.0, 0.0)) and not bool(markov_update(False, 0.0, 0.0, 0.0))
+
+
+def test_schedule_row_boundaries_by_hand():
+    eps = 1e-9
+    assert float(scripted(0.1, 0.2, 0.1)) == 1.0  # [t_start, t_end): the start is covered
+    assert float(scripted(0.1, 0.2, 0.1 - 0.5 * eps)) == 1.0  # within 1e-9 of the start: reached
+    assert float(scripted(0.1, 0.2, 0.1 - 2 * eps)) == 0.0
+    assert float(scripted(0.1, 0.2, 0.2)) == 0.0  # the end is not
+    assert float(scripted(0.1, 0.2, 0.2 - 0.5 * eps)) == 0.0  # within 1e-9 of the end: reached
+    assert float(scripted(0.1, 0.2, 0.2 - 2 * eps)) == 1.0
+    assert float(scripted(0.3, 0.3, 0.3)) == 0.0  # an empty interval covers nothing
 
 
 def test_edge_chains_layout():
     A = ring(4)
-    pairs, rows, cols = edge_chains(A, symmetric=True)
+    pairs = edge_chains(A, symmetric=True)
     np.testing.assert_array_equal(pairs, [[0, 1], [0, 3], [1, 2], [2, 3]])  # upper triangle, row-major
-    np.testing.assert_array_equal(rows, [0, 0, 1, 2, 1, 3, 2, 3])
-    np.testing.assert_array_equal(cols, [1, 3, 2, 3, 0, 0, 1, 2])
-    pairs_d, rows_d, cols_d = edge_chains(A, symmetric=False)
-    assert len(pairs_d) == 8 and np.all(A[rows_d, cols_d] == 1.0)
+    directed = edge_chains(A, symmetric=False)
+    np.testing.assert_array_equal(directed, np.argwhere(A != 0.0))  # every entry, row-major
+    assert len(directed) == 8
 
 
 # --- statistics -----------------------------------------------------------------------------------------
@@ -143,12 +164,12 @@ def test_directed_links_fail_independently():
     assert differ == pytest.approx(0.5, abs=0.1)
 
 
-def test_directed_adjacency_accepted_only_when_not_symmetric():
+def test_directed_adjacency_accepted_when_not_symmetric():
     A = np.zeros((3, 3))
     A[0, 1] = A[1, 2] = A[2, 0] = 1.0
-    make(n_agents=3, adjacency=A, pinning=[1.0, 0.0, 0.0], symmetric=False)
-    with pytest.raises(ScenarioError, match="symmetric"):
-        make(n_agents=3, adjacency=A, pinning=[1.0, 0.0, 0.0])
+    net = make(n_agents=3, adjacency=A, pinning=[1.0, 0.0, 0.0], symmetric=False, failure_rate=50.0, seed=2)
+    links, _ = run(net, 200, 0.01)
+    assert np.all(links[:, A == 0.0] == 1.0) and 0.0 < links[:, 0, 1].mean() < 1.0
 
 
 # --- schedule ---------------------------------------------------------------------------------------
@@ -193,26 +214,38 @@ def test_schedule_directed_entry_only_and_combines_with_markov():
 
 
 @pytest.mark.parametrize(
-    "params, message",
+    "params, field, value, message",
     [
-        ({"schedule": [[0.0, 1.0, 1, 3]]}, "not an edge"),
-        ({"schedule": [[0.0, 1.0, 2, 0]]}, "no leader link"),
-        ({"schedule": [[1.0, 0.5, 1, 2]]}, "t_end"),
-        ({"schedule": [[0.0, 1.0, 7, 1]]}, "i runs from 1 to 6"),
-        ({"schedule": [[0.0, 1.0, 1.5, 2]]}, "whole follower numbers"),
-        ({"schedule": [0.0, 1.0, 1, 2]}, "rows"),
-        ({"adjacency": np.eye(6)}, "diagonal"),
-        ({"adjacency": 0.5 * ring(6)}, "0 or 1"),
-        ({"adjacency": ring(5)}, "6x6"),
-        ({"pinning": [1.0, 0.0]}, r"\(6,\)"),
-        ({"failure_rate": -1.0}, ">= 0"),
-        ({"seed": -1}, ">= 0"),
-        ({"seed": 1.5}, "integer"),
+        ({"schedule": [[0.0, 1.0, 1, 3]]}, "schedule[1]", [0.0, 1.0, 1.0, 3.0], "not an edge"),
+        ({"schedule": [[0.0, 1.0, 1, 2], [0.0, 1.0, 2, 0]]}, "schedule[2]", [0.0, 1.0, 2.0, 0.0], "no leader link"),
+        ({"schedule": [[1.0, 0.5, 1, 2]]}, "schedule[1]", [1.0, 0.5, 1.0, 2.0], "t_end"),
+        ({"schedule": [[0.0, 1.0, 7, 1]]}, "schedule[1]", [0.0, 1.0, 7.0, 1.0], "i runs from 1 to 6"),
+        ({"schedule": [[0.0, 1.0, 1.5, 2]]}, "schedule[1]", [0.0, 1.0, 1.5, 2.0], "whole follower numbers"),
+        ({"schedule": [0.0, 1.0, 1, 2]}, "schedule", [0.0, 1.0, 1.0, 2.0], "rows"),
+        ({"adjacency": np.eye(6)}, "adjacency", np.eye(6).tolist(), "diagonal"),
+        ({"adjacency": 0.5 * ring(6)}, "adjacency", (0.5 * ring(6)).tolist(), "0 or 1"),
+        ({"adjacency": ring(5)}, "adjacency", ring(5).tolist(), "6x6"),
+        ({"pinning": [1.0, 0.0]}, "pinning", [1.0, 0.0], r"\(6,\)"),
+        ({"failure_rate": -1.0}, "failure_rate", -1.0, ">= 0"),
+        ({"leader_repair_rate": "fast"}, "leader_repair_rate", "fast", "number"),
+        ({"seed": -1}, "seed", -1, ">= 0"),
+        ({"seed": 1.5}, "seed", 1.5, "integer"),
+        ({"symmetric": 1}, "symmetric", 1, "true or false"),
     ],
 )
-def test_bad_parameters(params, message):
-    with pytest.raises(ScenarioError, match=message):
+def test_bad_parameters_name_the_field_and_value(params, field, value, message):
+    with pytest.raises(ScenarioError, match=message) as info:
         LinkNetwork("links", params)
+    assert info.value.field == f"links.{field}"
+    assert info.value.value == value
+
+
+def test_a_directed_adjacency_must_be_declared():
+    A = np.zeros((3, 3))
+    A[0, 1] = A[1, 2] = A[2, 0] = 1.0
+    with pytest.raises(ScenarioError, match="symmetric") as info:
+        LinkNetwork("links", {"n_agents": 3, "adjacency": A, "pinning": [1.0, 0.0, 0.0]})
+    assert info.value.field == "links.adjacency" and info.value.value == A.tolist()
 
 
 def test_empty_schedule_forms():
@@ -235,8 +268,9 @@ def test_deterministic_with_the_seed_and_independent_of_the_other_rates():
     np.testing.assert_array_equal(a, d)
 
 
-def test_snapshot_restore_round_trip():
-    net = make(failure_rate=3.0, repair_rate=3.0, leader_failure_rate=2.0, seed=5, schedule=[[0.4, 0.6, 2, 3]])
+def test_snapshot_restore_continues_the_same_stream():
+    kw = dict(failure_rate=3.0, repair_rate=3.0, leader_failure_rate=2.0, seed=5, schedule=[[0.4, 0.6, 2, 3]])
+    net = make(**kw)
     h = 0.001
     run(net, 500, h)
     snap = net.get_state()
@@ -249,9 +283,40 @@ def test_snapshot_restore_round_trip():
     np.testing.assert_array_equal(first_b, again_b)
     for x, y in zip(states, net.chain_states()):
         np.testing.assert_array_equal(x, y)
+    other = make(**kw)  # a fresh instance restored from the snapshot
+    other.set_state(snap)
+    elsewhere, elsewhere_b = run(other, 300, h, t0=0.5)
+    np.testing.assert_array_equal(first, elsewhere)
+    np.testing.assert_array_equal(first_b, elsewhere_b)
     # the snapshot is a copy: stepping after it does not change it
     net.set_state(snap)
     np.testing.assert_array_equal(run(net, 300, h, t0=0.5)[0], first)
+
+
+def test_one_uniform_per_chain_per_step_from_the_seeded_stream():
+    """Chain c at step k moves on the k-th array of PCG64(seed).random(E + L): edges first, then leaders."""
+    kw = dict(failure_rate=4.0, repair_rate=6.0, leader_failure_rate=3.0, leader_repair_rate=5.0, seed=77)
+    net = make(**kw)
+    h = 0.01
+    pf, pr = float(transition_probability(4.0, h)), float(transition_probability(6.0, h))
+    lpf, lpr = float(transition_probability(3.0, h)), float(transition_probability(5.0, h))
+    stream = np.random.Generator(np.random.PCG64(77))
+    pairs = edge_chains(ring(6), symmetric=True)
+    pinned = [0, 3]
+    up = np.ones(len(pairs), dtype=bool)
+    lead = np.ones(len(pinned), dtype=bool)
+    switches = 0
+    for k in range(500):
+        net.do_step(k * h, h)
+        u = stream.random(len(pairs) + len(pinned))
+        new_up = np.where(up, u[: len(pairs)] >= pf, u[: len(pairs)] < pr)
+        new_lead = np.where(lead, u[len(pairs) :] >= lpf, u[len(pairs) :] < lpr)
+        switches += int(np.sum(new_up != up) + np.sum(new_lead != lead))
+        up, lead = new_up, new_lead
+        np.testing.assert_array_equal(net.outputs["link_active"][pairs[:, 0], pairs[:, 1]], up)
+        np.testing.assert_array_equal(net.outputs["link_active"][pairs[:, 1], pairs[:, 0]], up)
+        np.testing.assert_array_equal(net.outputs["leader_link_active"][pinned], lead)
+    assert switches > 100  # the chains do move (about 0.05 switches per chain and step)
 
 
 def test_reinitialisation_restarts_the_sequence():
