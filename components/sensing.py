@@ -13,8 +13,8 @@ Per communication point ``k`` (the sensor steps once per communication step):
      each component of the rotation vector has standard deviation ``sigma_a``), renormalised. With the
      corrected product of eq. (4) ``R(Q_m) = R(exp) R(Q)``, so ``Q^-1 (x) Q_m`` is exactly the noise
      rotation (tests/test_sensing.py recovers ``theta`` from it).
-3. **Delay.** The output at point ``k`` is the held sample of point ``k - delay_steps`` (a ring buffer of
-   ``delay_steps + 1`` rows, exact shift); before ``k = delay_steps`` it is the sample of point 0.
+3. **Delay.** The output at point ``k`` is the held sample of point ``k - delay_steps`` (ring buffers of
+   ``delay_steps + 1`` slots, exact shift); before ``k = delay_steps`` it is the sample of point 0.
 
 So the output is ``z_k = x_{s floor((k - d) / s)} + noise`` for ``k >= d``: the newest sample that was
 taken at least ``d`` steps ago (sampling happens at the sensor, the delay is on the way to the
@@ -34,29 +34,15 @@ import numpy as np
 
 from quadfleet.components import dispatch
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
-from quadfleet.components.kernel import fill_normal, inline_law, law, row_copy, rows
+from quadfleet.components.kernel import fill_normal, inline_law, law, rows
 from quadfleet.components.quaternion import quat_normalized, quat_product
-from quadfleet.components.vec import (
-    add3,
-    norm3,
-    put3,
-    put3_at,
-    put4,
-    put4_at,
-    quat,
-    scale3,
-    vec3,
-    vec3_at,
-    vec4,
-    vec4_at,
-)
+from quadfleet.components.vec import norm3, put4, quat, scale3, vec3, vec4
 
-#: the measured signals, in the order of a measurement row [p, v, Q, w] (13 entries, as the plant state)
+#: the measured signals, in the order of the noise draw
 SIGNALS = ("position", "velocity", "quaternion", "angular_velocity")
 #: input name of each measured signal: variable names are unique per component (FMI), so the true
 #: signals come in as ``true_<name>`` and the measurements go out under the plant's output names
 INPUT_NAMES = {name: f"true_{name}" for name in SIGNALS}
-ROW_SIZE = 13
 
 
 # --- laws -----------------------------------------------------------------------------------------------
@@ -80,29 +66,34 @@ def perturb_attitude(Q, theta):
     return quat_normalized(quat_product(Q, rotation_vector_quaternion(theta)))
 
 
-@law
-def take_sample(p, truth, noise, row, j) -> None:
-    """The measurement of vehicle ``j`` into row ``j`` of ``row`` (N, 13): the true [p, v, Q, w] of ``truth``
-    plus the noise ``sigma (.) noise[:, j]`` of this sample (``noise`` standard normal (4, N, 3)).
+@inline_law
+def noisy(x, sigma, n):
+    """``x + sigma n``: the measurement of a true value ``x`` with the standard normal draw ``n``."""
+    return x + sigma * n
 
-    A zero sigma leaves its signal untouched, bit for bit (the noise is not added, not even as 0 n).
+
+@law
+def sample_entries(out, truth, sigma: float, noise) -> None:
+    """Every entry of ``out`` from ``truth`` and ``noise`` (arrays of one shape, C order): ``truth + sigma noise``.
+
+    A zero sigma copies ``truth`` bit for bit (the noise is not added, not even as ``0 n``).
     """
-    pos = vec3(truth.true_position, j)
-    vel = vec3(truth.true_velocity, j)
-    Q = vec4(truth.true_quaternion, j)
-    w = vec3(truth.true_angular_velocity, j)
-    if p.position_noise > 0.0:
-        pos = add3(pos, scale3(p.position_noise, vec3(noise[0], j)))
-    if p.velocity_noise > 0.0:
-        vel = add3(vel, scale3(p.velocity_noise, vec3(noise[1], j)))
-    if p.attitude_noise > 0.0:
-        Q = perturb_attitude(Q, scale3(p.attitude_noise, vec3(noise[2], j)))
-    if p.rate_noise > 0.0:
-        w = add3(w, scale3(p.rate_noise, vec3(noise[3], j)))
-    put3_at(row, j, 0, pos)
-    put3_at(row, j, 3, vel)
-    put4_at(row, j, 6, Q)
-    put3_at(row, j, 10, w)
+    o, x, n = out.reshape(out.size), truth.reshape(truth.size), noise.reshape(noise.size)
+    if sigma > 0.0:
+        for e in rows(0, o.shape[0]):
+            o[e] = noisy(x[e], sigma, n[e])
+    else:
+        o[:] = x
+
+
+@law
+def sample_attitude(out, truth, sigma: float, noise) -> None:
+    """Every row of ``out`` (N, 4): the true attitude turned by the body-frame error ``sigma noise`` (N, 3)."""
+    if sigma > 0.0:
+        for j in rows(0, out.shape[0]):
+            put4(out, j, perturb_attitude(vec4(truth, j), scale3(sigma, vec3(noise, j))))
+    else:
+        out[:] = truth
 
 
 class SensorParams(NamedTuple):
@@ -119,7 +110,11 @@ class SensorState(NamedTuple):
     k: np.ndarray  # int64 (1,) the current point
     noise_k: np.ndarray  # int64 (1,) the point whose draw ``noise`` holds (-1: none)
     noise: np.ndarray  # (4, N, 3) the standard normal draw of the newest sample
-    buffer: np.ndarray  # (delay_steps + 1, N, 13) ring buffer of held samples; slot k % (d + 1) is point k
+    # ring buffers of the held samples, (d + 1, N, 3) or (d + 1, N, 4); slot k % (d + 1) is point k
+    held_position: np.ndarray
+    held_velocity: np.ndarray
+    held_quaternion: np.ndarray
+    held_angular_velocity: np.ndarray
 
 
 class SensorInputs(NamedTuple):
@@ -151,29 +146,30 @@ class SensorData(NamedTuple):
 @law
 def sensor_point(d: SensorData) -> None:
     """Point ``k``: a new sample (``k % sample_every == 0``, one draw per point) or the held one into slot
-    ``k % (d + 1)`` of the ring buffer; the sample of point ``max(k - d, 0)`` to the outputs."""
-    p, s, y = d.params, d.state, d.outputs
+    ``k % (d + 1)`` of the ring buffers; the sample of point ``max(k - d, 0)`` to the outputs."""
+    p, s, u, y = d.params, d.state, d.inputs, d.outputs
     k = s.k[0]
-    buf = s.buffer
-    size = buf.shape[0]
-    n = buf.shape[1]
-    row = buf[k % size]
+    size = s.held_position.shape[0]
+    slot = k % size
     if k % p.sample_every == 0:
         if s.noise_k[0] != k:  # one draw per sampling point, reused if the point is processed again
             fill_normal(s.rng, s.noise)
             s.noise_k[0] = k
-        for j in rows(0, n):
-            take_sample(p, d.inputs, s.noise, row, j)
+        sample_entries(s.held_position[slot], u.true_position, p.position_noise, s.noise[0])
+        sample_entries(s.held_velocity[slot], u.true_velocity, p.velocity_noise, s.noise[1])
+        sample_attitude(s.held_quaternion[slot], u.true_quaternion, p.attitude_noise, s.noise[2])
+        sample_entries(s.held_angular_velocity[slot], u.true_angular_velocity, p.rate_noise, s.noise[3])
     elif size > 1:  # hold (with one slot, the slot already holds the last sample)
-        last = buf[(k - 1) % size]
-        for j in rows(0, n):
-            row_copy(row, j, last)
-    src = buf[max(k - p.delay_steps, 0) % size]
-    for j in rows(0, n):
-        put3(y.position, j, vec3_at(src, j, 0))
-        put3(y.velocity, j, vec3_at(src, j, 3))
-        put4(y.quaternion, j, vec4_at(src, j, 6))
-        put3(y.angular_velocity, j, vec3_at(src, j, 10))
+        last = (k - 1) % size
+        s.held_position[slot][:] = s.held_position[last]
+        s.held_velocity[slot][:] = s.held_velocity[last]
+        s.held_quaternion[slot][:] = s.held_quaternion[last]
+        s.held_angular_velocity[slot][:] = s.held_angular_velocity[last]
+    src = max(k - p.delay_steps, 0) % size
+    y.position[:] = s.held_position[src]
+    y.velocity[:] = s.held_velocity[src]
+    y.quaternion[:] = s.held_quaternion[src]
+    y.angular_velocity[:] = s.held_angular_velocity[src]
 
 
 @law
@@ -183,7 +179,10 @@ def sensor_initialize(d: SensorData, t0: float) -> int:
     s.k[0] = 0
     s.noise_k[0] = -1
     s.noise.fill(0.0)
-    s.buffer.fill(0.0)
+    s.held_position.fill(0.0)
+    s.held_velocity.fill(0.0)
+    s.held_quaternion.fill(0.0)
+    s.held_angular_velocity.fill(0.0)
     sensor_point(d)
     return 0
 
@@ -266,12 +265,16 @@ class SensorModel(Component):
             int(p["sample_every"]),
         )
         self._seeded = np.random.PCG64(p["seed"]).state
+        size = p["delay_steps"] + 1
         state = SensorState(
             rng=np.random.Generator(np.random.PCG64(p["seed"])),
             k=np.zeros(1, dtype=np.int64),
             noise_k=np.full(1, -1, dtype=np.int64),
             noise=np.zeros((4, n, 3)),
-            buffer=np.zeros((p["delay_steps"] + 1, n, ROW_SIZE)),
+            held_position=np.zeros((size, n, 3)),
+            held_velocity=np.zeros((size, n, 3)),
+            held_quaternion=np.zeros((size, n, 4)),
+            held_angular_velocity=np.zeros((size, n, 3)),
         )
         return SensorData(
             params, state, self.ports(SensorInputs, "input"), self.ports(SensorOutputs, "output"), SensorWork()
