@@ -88,8 +88,8 @@ class ActuatorParams(NamedTuple):
     ball_radius: np.ndarray  # (N,) N, largest |U| (NO_LIMIT where none)
     thrust_lower: np.ndarray  # (N,) N, smallest T (-inf where none)
     thrust_upper: np.ndarray  # (N,) N, largest T (inf where none)
-    torque_lower: np.ndarray  # (N, 3) N m (-inf where none)
-    torque_upper: np.ndarray  # (N, 3) N m (inf where none)
+    torque_lower: np.ndarray  # (3 N,) N m, the (N, 3) bounds row by row (-inf where none)
+    torque_upper: np.ndarray  # (3 N,) N m (inf where none)
     time_constant: float  # s, tau (0: no lag)
     loss: bool  # a loss of thrust is scripted
     loss_index: int  # 0-based follower
@@ -117,6 +117,7 @@ class ActuatorOutputs(NamedTuple):
 
 class ActuatorWork(NamedTuple):
     lag: np.ndarray  # (3,) [h, a, beta]: the lag coefficients of the last step size (h = NaN: none yet)
+    thrust_vector: np.ndarray  # (N, 3) the saturated U (force actuation; (0, 3) otherwise)
 
 
 class ActuatorData(NamedTuple):
@@ -128,46 +129,46 @@ class ActuatorData(NamedTuple):
 
 
 @law
+def actuate_entries(applied, m, c, lower, upper, clip: bool, a: float, beta: float, lagged: bool) -> None:
+    """Every entry of the flat arrays: the command ``c`` clipped to ``[lower, upper]`` (``clip``), then the
+    lag from ``m`` (``lagged``; else the clipped command itself) into ``applied``, and ``m`` advanced."""
+    for e in rows(0, c.shape[0]):
+        x = c[e]
+        if clip:
+            x = saturate_box(x, lower[e], upper[e])
+        out, end = x, x
+        if lagged:
+            out, end = motor_lag(x, m[e], a, beta)
+        applied[e] = out
+        m[e] = end
+
+
+@law
 def actuate(d: ActuatorData, t: float, a: float, beta: float, lagged: bool) -> None:
     """The actuation applied over ``[t, t + h)`` into the outputs and the motor states at ``t + h``.
 
     Saturation, then (``lagged``) the lag with coefficients ``a``, ``beta`` from the motor states, else
     the saturated command itself (``tau = 0``, or initialisation: the motors start at the command), then
-    the loss of thrust if it is active at ``t``.
+    the loss of thrust if it is active at ``t``. Thrust ``T`` and torque work entry by entry (a box and a
+    lag per entry), the thrust vector ``U`` is saturated per vehicle first (the ball).
     """
-    p, s, u, y = d.params, d.state, d.inputs, d.outputs
-    n = u.commanded_torque.shape[0]
-    for j in rows(0, n):
-        if p.thrust_mode:
-            c = u.commanded_thrust[j]
-            if p.saturate_thrust:
-                c = saturate_box(c, p.thrust_lower[j], p.thrust_upper[j])
-            applied, m = c, c
-            if lagged:
-                applied, m = motor_lag(c, s.motor_thrust[j], a, beta)
-            y.thrust[j] = applied
-            s.motor_thrust[j] = m
-        else:
-            U = vec3(u.commanded_thrust_vector, j)
-            if p.saturate_thrust:
-                U = saturate_ball(U, p.ball_radius[j])
-            if lagged:
-                for i in range(3):
-                    applied, m = motor_lag(U[i], s.motor_thrust_vector[j, i], a, beta)
-                    y.thrust_vector[j, i] = applied
-                    s.motor_thrust_vector[j, i] = m
-            else:
-                put3(y.thrust_vector, j, U)
-                put3(s.motor_thrust_vector, j, U)
-        for i in range(3):
-            g = u.commanded_torque[j, i]
-            if p.saturate_torque:
-                g = saturate_box(g, p.torque_lower[j, i], p.torque_upper[j, i])
-            applied, m = g, g
-            if lagged:
-                applied, m = motor_lag(g, s.motor_torque[j, i], a, beta)
-            y.torque[j, i] = applied
-            s.motor_torque[j, i] = m
+    p, s, u, y, w = d.params, d.state, d.inputs, d.outputs, d.work
+    if p.thrust_mode:
+        T = u.commanded_thrust
+        actuate_entries(y.thrust, s.motor_thrust, T, p.thrust_lower, p.thrust_upper, p.saturate_thrust, a, beta, lagged)
+    else:
+        U = u.commanded_thrust_vector
+        if p.saturate_thrust:
+            for j in rows(0, U.shape[0]):
+                put3(w.thrust_vector, j, saturate_ball(vec3(U, j), p.ball_radius[j]))
+            U = w.thrust_vector
+        flat = U.reshape(U.size)
+        m = s.motor_thrust_vector.reshape(U.size)
+        actuate_entries(y.thrust_vector.reshape(U.size), m, flat, flat, flat, False, a, beta, lagged)
+    size = u.commanded_torque.size
+    G = u.commanded_torque.reshape(size)
+    M = s.motor_torque.reshape(size)
+    actuate_entries(y.torque.reshape(size), M, G, p.torque_lower, p.torque_upper, p.saturate_torque, a, beta, lagged)
     if p.loss and t >= p.loss_time - TIME_EPS:
         v = p.loss_index
         if p.thrust_mode:
@@ -336,8 +337,8 @@ class ActuatorModel(Component):
             ball_radius=np.where(capped, p["thrust_max"], NO_LIMIT),
             thrust_lower=np.where(p["thrust_min"] > 0.0, p["thrust_min"], -np.inf),
             thrust_upper=_limit(p["thrust_max"]),
-            torque_lower=-torque_upper,
-            torque_upper=torque_upper,
+            torque_lower=-torque_upper.ravel(),
+            torque_upper=torque_upper.ravel(),
             time_constant=float(p["motor_time_constant"]),
             loss=bool(p["loss_vehicle"] > 0 and p["loss_fraction"] > 0.0),
             loss_index=max(int(p["loss_vehicle"]) - 1, 0),
@@ -360,7 +361,7 @@ class ActuatorModel(Component):
             state,
             self.ports(ActuatorInputs, "input", absent),
             self.ports(ActuatorOutputs, "output", absent),
-            ActuatorWork(np.array([np.nan, 0.0, 0.0])),
+            ActuatorWork(np.array([np.nan, 0.0, 0.0]), np.zeros((n if force else 0, 3))),
         )
 
     # --- inspection -----------------------------------------------------------------------------------
