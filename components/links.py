@@ -136,12 +136,9 @@ def write_links(d: LinkData, t: float) -> None:
     """The outputs at grid time ``t``: 1 where a chain is up and no schedule row covers ``t``, else 0."""
     p, s, w, y = d.params, d.state, d.work, d.outputs
     ne = s.up.shape[0]
-    nl = s.leader_up.shape[0]
-    nr = p.schedule_chain.shape[0]
-    for c in rows(0, ne + nl):
-        w.down[c] = 0.0
-    if nr > 0:
-        for r in rows(0, nr):
+    w.down[:] = 0.0
+    if p.schedule_chain.shape[0] > 0:
+        for r in rows(0, p.schedule_chain.shape[0]):
             scatter_add(w.down, p.schedule_chain[r], scripted(p.schedule_start[r], p.schedule_end[r], t))
     down_edges, down_leader = w.down[:ne], w.down[ne:]
     for c in rows(0, ne):
@@ -149,7 +146,7 @@ def write_links(d: LinkData, t: float) -> None:
         y.link_active[p.entry_rows[c], p.entry_cols[c]] = value
         if p.mirrored:
             y.link_active[p.entry_cols[c], p.entry_rows[c]] = value
-    for c in rows(0, nl):
+    for c in rows(0, s.leader_up.shape[0]):
         y.leader_link_active[p.pinned[c]] = select(np.logical_and(s.leader_up[c], down_leader[c] == 0.0), 1.0, 0.0)
 
 
