@@ -15,7 +15,9 @@ class ScenarioError(QuadfleetError):
         self.field = field
         self.value = value
         self.reason = reason
-        super().__init__(f"{field} = {value!r}: {reason}")
+        # a key may hold any character (TOML quoted keys): escaped, so that the message stays one line
+        shown = field if field.isprintable() else repr(field)[1:-1]
+        super().__init__(f"{shown} = {value!r}: {reason}")
 
 
 class ConnectionError_(QuadfleetError):
@@ -39,3 +41,37 @@ class DivergenceError(QuadfleetError):
         self.time = time
         self.reason = reason
         super().__init__(f"run diverged at t = {time:.6f} s: {reason}")
+
+
+class OutputError(QuadfleetError):
+    """A file could not be written: an OS error (permission, read-only file system, no space, file-size
+    limit, name too long, ...) or a destination that cannot hold the output (a FIFO, a device, a folder).
+
+    ``path`` is the destination the user named; the message is one line: the path and the reason, and
+    the option that named the path if given (``--output = 'x.mcap': ...``). Before a run starts this is
+    bad input (exit 2); during a run it stops the run (exit 1, the log is finished as far as it could
+    be written).
+    """
+
+    def __init__(self, path: object, reason: str, field: str | None = None):
+        self.path = str(path)
+        self.reason = reason
+        self.field = field
+        head = f"{field} = {self.path!r}" if field else f"cannot write {self.path!r}"
+        super().__init__(f"{head}: {reason}")
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived while a command was preparing (nothing written yet) or could stop at once.
+
+    A ``BaseException`` like ``KeyboardInterrupt``, so ``except Exception`` blocks let it through and the
+    ``finally`` blocks on its way out remove temporary files; the command exits with ``128 + signum``.
+    """
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        super().__init__(signum)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
