@@ -1,9 +1,16 @@
 """One run: scenario -> system -> master loop -> MCAP log, with monitoring, signals and a clean finish.
 
 Every check of user input (scenario, output path, component parameters, connections) happens before
-the log file is opened, so bad input leaves no file behind. Once the log is open it is finished on every
-exit path (success, divergence, component error, SIGINT/SIGTERM, unexpected exception) with the run
-status in its ``run`` metadata and an ``/events`` message.
+the log file is opened, so bad input leaves no file behind. The log is written beside its destination
+and moved into place when it is finished (``runlog.recorder.RunLog``): until the first step an exception
+(an interrupt included) discards it, so an earlier file stays; from the first step on it is finished on
+every exit path (success, divergence, component error, an OS error while writing it, SIGINT/SIGTERM,
+unexpected exception) with the run status in its ``run`` metadata and an ``/events`` message
+(``cosim.output.end_log``).
+
+Signals: while the steps run (and until the log is in place) SIGINT and SIGTERM set a flag that stops
+the loop at the next step (``handle_signals``); before that they act as the caller's handlers do (the
+``quadfleet`` command raises :class:`~quadfleet.errors.Interrupted`, which discards the unstarted log).
 """
 
 from __future__ import annotations
@@ -22,8 +29,10 @@ from quadfleet.components import jit
 from quadfleet.cosim import compiled_loop, staging
 from quadfleet.cosim.builder import build_system, internals, resolved_scenario
 from quadfleet.cosim.master import Master
+from quadfleet.cosim.output import OUTPUT_ERROR, end_log
+from quadfleet.cosim.output import check_output_path as _check_output_path
 from quadfleet.cosim.safety import SafetyMonitor
-from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
+from quadfleet.errors import ComponentError, DivergenceError, Interrupted, OutputError, ScenarioError
 from quadfleet.runlog.recorder import RunLog
 from quadfleet.scenarios.loader import dumps
 
@@ -67,14 +76,9 @@ def software_versions() -> dict[str, str]:
     }
 
 
-def check_output_path(path: Path) -> Path:
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise ScenarioError("--output", str(path), f"folder '{parent}' does not exist")
-    if path.is_dir():
-        raise ScenarioError("--output", str(path), "is a folder, expected a file name")
-    return path
+def check_output_path(path: Path, protect=()) -> Path:
+    """``path`` if a log can be written there, else OutputError (``cosim.output.check_output_path``)."""
+    return _check_output_path(path, protect)
 
 
 def step_count(duration: float, step: float) -> int:
@@ -85,11 +89,26 @@ def step_count(duration: float, step: float) -> int:
 
 
 class _StopFlag:
+    """SIGINT/SIGTERM handler that only records the signal (the loop stops at its next step)."""
+
     def __init__(self) -> None:
         self.signum: int | None = None
+        self._previous: dict = {}
 
     def __call__(self, signum, frame) -> None:  # signal handler
         self.signum = signum
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[sig] = signal.signal(sig, self)
+            except ValueError:  # not in the main thread
+                pass
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
 
 
 def run_scenario(
@@ -98,14 +117,17 @@ def run_scenario(
     progress: Callable[[int, int], None] | None = None,
     handle_signals: bool = True,
     background_log: bool = True,
+    protect=(),
 ) -> RunResult:
     """Run a validated scenario and write its MCAP log to ``output``.
 
     ``background_log``: on the compiled loop, compress and write the log's chunks on a second thread
     (a free core makes the run ~15 % faster; a Monte Carlo worker, whose siblings use the other cores,
-    passes False).
+    passes False). ``protect``: files ``output`` must not be (the scenario and the files it extends).
+    Raises OutputError (bad destination, or the log cannot be created) and ScenarioError before
+    anything is written.
     """
-    out = check_output_path(Path(output))
+    out = check_output_path(Path(output), protect)
     compiled_loop.loop_mode()  # a bad QUADFLEET_STEP_LOOP fails before anything is written
     system = build_system(sc)
     master = Master(system)
@@ -122,15 +144,12 @@ def run_scenario(
     compiled_loop.check_forced(system, master, monitor)  # before the log: bad input writes nothing
 
     stop = _StopFlag()
-    previous = {}
-    if handle_signals:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                previous[sig] = signal.signal(sig, stop)
-            except ValueError:  # not in the main thread
-                pass
-
-    log = RunLog(out, scenario_toml, software_versions())
+    try:
+        log = RunLog(out, scenario_toml, software_versions())
+    except BaseException:  # the log cannot be created (OutputError: bad input), or an interrupt
+        master.terminate()
+        raise
+    started = False  # the first step is under way: from here on the log is finished, never discarded
     status, reason, code = "completed", "reached the end of the scenario", EXIT_OK
     extra: dict[str, str] = {}
     failed_at: float | None = None
@@ -223,6 +242,10 @@ def run_scenario(
             raise
         extra["step_loop"] = step_loop
 
+        log.flush()  # the start of the log reaches the file: a destination that cannot take it is bad input
+        if handle_signals:
+            stop.install()  # restored once the log is in place
+        started = True
         if loop is not None:
             if background_log:  # the loop leaves the GIL free for the log's writer thread
                 log.start_writer_thread()
@@ -238,32 +261,47 @@ def run_scenario(
         status, reason, code, failed_at = "diverged", str(exc), EXIT_FAILED, float(exc.time)
     except ComponentError as exc:
         status, reason, code, failed_at = "component_error", str(exc), EXIT_FAILED, float(exc.time)
+    except OutputError as exc:  # writing the log failed (no space, the file-size limit): ended where it stops
+        if not started:  # not even its start could be written: bad input, nothing stays
+            quiet.__exit__(None, None, None)
+            log.discard()
+            master.terminate()
+            raise
+        status, reason, code = OUTPUT_ERROR, f"the log could not be written: {exc.reason}", EXIT_FAILED
     except BaseException as exc:
+        quiet.__exit__(None, None, None)
         if log.finished:  # discarded (bad input)
             raise
-        status, reason, code = "error", f"{type(exc).__name__}: {exc}", EXIT_FAILED
+        if not started:  # failed or interrupted while preparing: no log, an earlier file stays
+            log.discard()
+            master.terminate()
+            raise
+        if isinstance(exc, (KeyboardInterrupt, Interrupted)):  # a caller without signal handling
+            status = "interrupted"
+            reason = f"stopped by {type(exc).__name__} at t = {master.time:.6f} s"
+        else:
+            status, reason = "error", f"{type(exc).__name__}: {exc}"
         extra["steps"] = str(master.k)
         try:
-            log.event(master.time, status, reason)
+            end_log(log, status, reason, master.time, master.time, extra)
         finally:
-            log.finish(status, reason, master.time, extra)
             master.terminate()
+            stop.restore()
         raise
-    finally:
-        quiet.__exit__(None, None, None)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    quiet.__exit__(None, None, None)
     t_end = master.time
-    kind = {"completed": "finished"}.get(status, status)
     extra["steps"] = str(master.k)
     if failed_at is not None:
         extra["failed_at"] = repr(failed_at)
     try:
         # the event at the time the failure names (a divergence inside a step: after t_end, the last
-        # completed time); the metadata keep both, so `analyze` words it as the run summary does
-        log.event(t_end if failed_at is None else max(t_end, failed_at), kind, reason)
+        # completed time); the metadata keep both, so `analyze` words it as the run summary does;
+        # with the writer thread, finishing waits until the file is complete
+        ended = end_log(log, status, reason, t_end, t_end if failed_at is None else max(t_end, failed_at), extra)
     finally:
-        log.finish(status, reason, t_end, extra)  # with the writer thread: waits until the file is complete
         master.terminate()
+        stop.restore()
+    if (ended.status, ended.reason) != (status, reason):  # an OS error while writing or finishing the log
+        status, reason, code = ended.status, ended.reason, EXIT_FAILED
     wall = time.perf_counter() - wall0
-    return RunResult(status, reason, t_end, master.k, wall, out, code, failed_at)
+    return RunResult(status, reason, t_end, master.k, wall, ended.path, code, failed_at)

@@ -13,20 +13,20 @@ Metadata: ``scenario``, ``software``, ``run`` (the final status, written when th
 from __future__ import annotations
 
 import json
-import os
 import queue
 import sys
 import threading
 from collections import deque
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 import orjson
 
 from quadfleet.components.interface import Component, Variable
+from quadfleet.errors import OutputError
+from quadfleet.files import AtomicOutput, check_destination
 from quadfleet.runlog import cdr, foxglove
-from quadfleet.runlog.writer import FastMcapWriter
+from quadfleet.runlog.writer import FastMcapWriter, error_tail
 
 NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
@@ -80,6 +80,8 @@ ZSTD_LEVEL = -3
 #: Measured (30 s paper-sim1 runs, in-process, interleaved, best/median of 7): 5 ms 0.530/0.630 s,
 #: 0.5 ms 0.514/0.638, 0.2 ms 0.445/0.549, 0.1 ms 0.523/0.581
 WRITER_SWITCH_INTERVAL = 0.0002
+#: how many complete units back (chunks, metadata) a failed log may be cut to fit its end
+ERROR_TAIL_ATTEMPTS = 8
 
 
 class _SwitchInterval:
@@ -205,34 +207,31 @@ def write_block(writer: FastMcapWriter, channel: int, stage: np.ndarray, m: int,
     writer.add_message_block(channel, times, payloads, sequence, prefix=cdr.ENCAPSULATION)
 
 
-def replace_with_new_file(path: Path) -> None:
-    """Remove an earlier regular file at ``path``, so that the log is written to a new file.
-
-    Why not truncate it: on ext4 (``auto_da_alloc``) a file truncated to zero and written again is
-    flushed to disk when it is closed, and freeing its old blocks happens in the writing process. An
-    earlier 130 MB log made a 75 s run ~0.3-0.5 s slower that way (docs/performance.md). The old
-    log is gone either way. Left to ``open``: a symlink or anything else that is not a regular file; a
-    file this process may not write (``open`` then fails, as it would have); a file it may not remove
-    (a folder it cannot write, someone else's file in a sticky ``/tmp``: ``open`` truncates it).
-    """
-    if path.is_file() and not path.is_symlink() and os.access(path, os.W_OK):
-        try:
-            path.unlink()
-        except OSError:
-            pass
-
-
 class RunLog:
-    """Writes one run's MCAP file. Always call :meth:`finish` (the runner does, on every exit path)."""
+    """Writes one run's MCAP file. Always call :meth:`finish` or :meth:`discard` (the runner does, on every
+    exit path).
+
+    The file is written as ``<path>.<pid>.partial`` beside ``path`` (:class:`quadfleet.files.AtomicOutput`)
+    and moved over ``path`` by :meth:`finish`, so an earlier file at ``path`` survives every failure
+    before that and a reader never sees a mix of two runs. A process killed with SIGKILL leaves the
+    partial file (readable up to its last complete chunk). An OS error while writing (no space, the
+    file-size limit) makes :meth:`finish` cut the file back to its last complete record and end it
+    there with status ``output_error`` (:meth:`_finish_after_error`). Bad destinations and OS errors
+    at opening raise :class:`~quadfleet.errors.OutputError` before anything is written.
+    """
 
     def __init__(self, path: str | Path, scenario_toml: str, software: dict[str, str]):
         self.path = Path(path)
-        replace_with_new_file(self.path)
-        self._fh: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        self.writer = FastMcapWriter(self._fh, chunk_size=CHUNK_BYTES, compression_level=ZSTD_LEVEL)
-        self.writer.start(profile="", library="quadfleet")
-        self.writer.add_metadata("scenario", {"toml": scenario_toml})
-        self.writer.add_metadata("software", dict(software))
+        self._fh = AtomicOutput(check_destination(self.path), str(path), "--output")
+        try:
+            self.writer = FastMcapWriter(self._fh, chunk_size=CHUNK_BYTES, compression_level=ZSTD_LEVEL)
+            self.writer.start(profile="", library="quadfleet")
+            self.writer.add_metadata("scenario", {"toml": scenario_toml})
+            self.writer.add_metadata("software", dict(software))
+            self._fh.flush()  # a destination that cannot take even this fails here, before the run
+        except BaseException:
+            self._fh.discard()
+            raise
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._signal_msgs: dict[str, _StagedTopic] = {}
@@ -253,6 +252,8 @@ class RunLog:
         self._scene_ch: int | None = None
         self._tf_ch: int | None = None
         self.finished = False
+        #: (status, reason) the file was finished with (None until then, or if it could not be finished)
+        self.ended: tuple[str, str] | None = None
 
     def _channel(self, topic: str, schema: dict) -> int:
         title = schema["title"]
@@ -507,38 +508,95 @@ class RunLog:
         return self._scene_templates
 
     # --- closing ------------------------------------------------------------------------------------
-    def finish(self, status: str, reason: str, t_end: float, extra: dict[str, str] | None = None) -> None:
-        """Write the final ``run`` metadata and the MCAP footer; safe to call once."""
+    def flush(self) -> None:
+        """Hand what is buffered to the file (OutputError if it cannot take it)."""
+        if self._ops is None:
+            self._fh.flush()
+
+    @property
+    def partial_path(self) -> Path:
+        """Where the file is while it is written (and stays if it cannot be finished)."""
+        return self._fh.temp
+
+    def finish(self, status: str, reason: str, t_end: float, extra: dict[str, str] | None = None) -> tuple[str, str]:
+        """Write the final ``run`` metadata and the MCAP footer, then move the file to :attr:`path`.
+
+        Returns the (status, reason) the log was finished with: an OS error on the way (now, or earlier
+        in the run) turns them into ``output_error`` and the reason (:meth:`_finish_after_error`). Raises
+        :class:`OutputError` if even that end cannot be written (the partial file stays where it is,
+        named in the message) or the finished file cannot be moved into place. Safe to call once.
+        """
         if self.finished:
-            return
+            if self.ended is None:
+                raise OutputError(str(self.path), "the log could not be finished")
+            return self.ended
         meta = {"status": status, "reason": reason, "t_end": repr(float(t_end))}
         meta.update(extra or {})
         try:
-            if self._ops is not None and self._op_error is None:
-                self.write_staged()
-                self._submit(lambda: self._finish_file(meta))
-            elif self._op_error is None:
-                self.write_staged()
-                self._finish_file(meta)
+            try:
+                if self._ops is not None and self._op_error is None:
+                    self.write_staged()
+                    self._submit(lambda: self._finish_file(meta))
+                elif self._op_error is None:
+                    self.write_staged()
+                    self._finish_file(meta)
+                self._stop_writer_thread()
+                if not isinstance(self._op_error, OutputError):
+                    self._raise_writer_error()
+            except OutputError:
+                pass  # recorded by the file: finished below as far as it was written
+            if self._fh.failed:
+                self._stop_writer_thread()
+                meta = self._finish_after_error(meta)
+        except BaseException:
             self._stop_writer_thread()
-            self._raise_writer_error()
-        finally:
-            self._stop_writer_thread()
-            self._fh.close()
+            self._fh.keep_partial()
             self.finished = True
+            raise
+        self.finished = True
+        self.ended = (meta["status"], meta["reason"])
+        self._fh.commit()
+        return self.ended
+
+    def _finish_after_error(self, meta: dict[str, str]) -> dict[str, str]:
+        """End a file whose writing failed: cut it back to the last complete record that is on disk and
+        write the ``run`` metadata (status ``output_error``, the OS error as the reason), Data End and a
+        Footer there (``writer.error_tail``). If that does not fit (no space left even for it), cut one
+        more unit back and try again. Returns the metadata written; raises the file's OutputError if
+        nothing could be written (the file then ends at its last complete record, without footer).
+        """
+        error = self._fh.error
+        assert error is not None
+        if meta.get("status") != "output_error":
+            why = f"the log could not be written: {error.reason}"
+            meta = {**meta, "status": "output_error", "reason": why}
+        tail = error_tail("run", meta)
+        on_disk = [b for b in self.writer.boundaries if b <= self._fh.written]
+        for cut in reversed(on_disk[-ERROR_TAIL_ATTEMPTS:]):
+            try:
+                self._fh.write_at(cut, tail)
+            except OSError:
+                continue
+            self._fh.error = None  # the file is whole again: ends at the run record
+            return meta
+        if self.writer.chunks_written == 0:  # nothing of the run reached the file: no partial log to keep
+            self._fh.discard()
+            raise error
+        try:
+            self._fh.truncate(on_disk[-1] if on_disk else 0)
+        except OSError:
+            pass
+        raise error
 
     def discard(self) -> None:
-        """Close and delete the file without finishing it (the run turned out to be bad input)."""
+        """Close and delete the file without finishing it (bad input, or stopped before the first step):
+        an earlier file at :attr:`path` is untouched."""
         if self.finished:
             return
         self._op_error = self._op_error or RuntimeError("discarded")  # the writer thread writes nothing more
         self._op_error_raised = True
         self._stop_writer_thread()
-        self._fh.close()
-        if self.path.is_symlink():  # written through: leave the link, empty what this run wrote there
-            open(self.path, "wb").close()
-        else:
-            self.path.unlink(missing_ok=True)
+        self._fh.discard()
         self.finished = True
 
     def _finish_file(self, meta: dict[str, str]) -> None:

@@ -8,6 +8,12 @@ defines (https://mcap.dev/spec): magic, header, schemas and channels, chunks wit
 metadata, data end, summary (schemas, channels, statistics, chunk and metadata indexes), summary
 offsets, footer. Output is deterministic (no wall-clock fields). The tests read its files back with the
 reference ``mcap`` reader, with CRC validation, and compare against the reference writer.
+
+When the stream fails (an OS error: no space, file-size limit), the file ends at the last complete
+record that reached it. :attr:`FastMcapWriter.boundaries` lists the offsets where a complete unit ends
+(header, schema, channel, a chunk with its message indexes, metadata) and :func:`error_tail` gives the
+bytes that finish a file cut back to one of them: the ``run`` metadata, Data End and a Footer without a
+summary section (valid MCAP; readers then read the data section front to back).
 """
 
 from __future__ import annotations
@@ -46,6 +52,20 @@ def _record(opcode: int, body: bytes) -> bytes:
     return struct.pack("<BQ", opcode, len(body)) + body
 
 
+def error_tail(metadata_name: str, metadata: dict[str, str]) -> bytes:
+    """The end of a file cut back after a write error: one Metadata record, Data End and a Footer, no summary.
+
+    The CRCs are 0 ("not computed", as the specification allows): the bytes before the cut are intact,
+    but the running data-section CRC also covered the bytes that were cut off.
+    """
+    return (
+        _record(OP_METADATA, _string(metadata_name) + _map_str(metadata))
+        + _record(OP_DATA_END, struct.pack("<I", 0))
+        + _record(OP_FOOTER, struct.pack("<QQI", 0, 0, 0))
+        + MAGIC
+    )
+
+
 class FastMcapWriter:
     """Write an MCAP file: ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata``,
     ``finish``. Schemas and channels are written before the first chunk and repeated in the summary.
@@ -74,6 +94,14 @@ class FastMcapWriter:
         self._metadata_count = 0
         self._chunk_count = 0
         self._finished = False
+        #: file offsets where a complete unit of records ends (a place to cut the file back to after an
+        #: error): after the header, each schema, channel and metadata record, each chunk with its indexes
+        self.boundaries: list[int] = []
+
+    @property
+    def chunks_written(self) -> int:
+        """Chunk records written to the stream so far."""
+        return self._chunk_count
 
     def _write(self, data: bytes) -> None:
         self._out.write(data)
@@ -83,6 +111,7 @@ class FastMcapWriter:
     def start(self, profile: str = "", library: str = "quadfleet") -> None:
         self._write(MAGIC)
         self._write(_record(OP_HEADER, _string(profile) + _string(library)))
+        self.boundaries.append(self._pos)
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         sid = len(self._schemas) + 1
@@ -91,6 +120,7 @@ class FastMcapWriter:
         )
         self._schemas.append(rec)
         self._write(rec)
+        self.boundaries.append(self._pos)
         return sid
 
     def register_channel(
@@ -104,6 +134,7 @@ class FastMcapWriter:
         self._channels.append(rec)
         self._channel_counts[cid] = 0
         self._write(rec)
+        self.boundaries.append(self._pos)
         return cid
 
     def _chunk_index_of(self, channel_id: int, t_first: int, t_last: int) -> list:
@@ -233,12 +264,14 @@ class FastMcapWriter:
             )
         )
         self._chunk_count += 1
+        self.boundaries.append(self._pos)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._flush_chunk()
         offset = self._pos
         rec = _record(OP_METADATA, _string(name) + _map_str(data))
         self._write(rec)
+        self.boundaries.append(self._pos)
         self._metadata_count += 1
         self._metadata_indexes.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", offset, len(rec)) + _string(name)))
 

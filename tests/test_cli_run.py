@@ -90,8 +90,9 @@ def test_the_scenario_file_is_not_overwritten_by_its_log(tmp_path):
 
 
 def test_an_earlier_log_is_replaced_and_a_symlink_written_through(tmp_path):
-    """The log goes to a new file (an earlier one is removed, not truncated: docs/performance.md), with
-    the same bytes as a log written where nothing was; a symlink is written through, not replaced."""
+    """The log goes to a new file beside the destination and is moved over it (an earlier file is
+    replaced, never truncated: its other names keep it), with the same bytes as a log written where
+    nothing was; a symlink is written through (its target replaced), not replaced."""
     fresh, old, keep = tmp_path / "fresh.mcap", tmp_path / "old.mcap", tmp_path / "keep.mcap"
     earlier = b"an earlier, longer log " * 10_000
     old.write_bytes(earlier)
@@ -207,12 +208,14 @@ def test_signal_leaves_finished_log(tmp_path, sig, code):
         stderr=subprocess.PIPE,
         env=env,
     )
+    partial = tmp_path / f"sig.mcap.{proc.pid}.partial"  # where the log is until the run ends
     deadline = time.time() + 60
-    while time.time() < deadline and (not out.exists() or out.stat().st_size < 200_000):
+    while time.time() < deadline and (not partial.exists() or partial.stat().st_size < 200_000):
         time.sleep(0.1)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
+    assert not partial.exists()  # moved into place
     meta, counts, events = read_log(out)
     assert meta["run"]["status"] == "interrupted"
     assert events[-1]["kind"] == "interrupted"

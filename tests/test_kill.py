@@ -1,10 +1,12 @@
 """A run killed with SIGKILL leaves a log that ``quadfleet analyze`` still reads (issue 7, item 6).
 
-``python -m quadfleet.cli run --set duration=60 -q -o X`` runs in a subprocess; once the log has grown
-past a few chunks the test waits a seeded random delay and sends SIGKILL (no handler can run: the file
-ends wherever the last write stopped, without summary, footer or ``run`` metadata). ``quadfleet
-analyze X --json`` must then exit 0 with a warning about the truncated log, analyse the data up to the
-last complete chunk (found independently here by walking the MCAP records), and report the metrics.
+``python -m quadfleet.cli run --set duration=60 -q -o X`` runs in a subprocess; the log is written to
+``X.<pid>.partial`` beside X and moved to X only when the run ends, so an earlier X survives the kill.
+Once the partial file has grown past a few chunks the test waits a seeded random delay and sends
+SIGKILL (no handler can run: the file ends wherever the last write stopped, without summary, footer or
+``run`` metadata). ``quadfleet analyze X.<pid>.partial --json`` must then exit 0 with a warning about
+the truncated log, say that it is a partial log, analyse the data up to the last complete chunk (found
+independently here by walking the MCAP records), and report the metrics.
 """
 
 from __future__ import annotations
@@ -57,16 +59,21 @@ def chunks_written(path: Path) -> int:
         return 0
 
 
+EARLIER = b"an earlier log at the destination\n"
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_sigkilled_run_is_analysed_up_to_the_last_complete_chunk(tmp_path, seed):
     rng = random.Random(seed)
     out = tmp_path / "killed.mcap"
+    out.write_bytes(EARLIER)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "quadfleet.cli", "run", "--set", "duration=60", "-q", "-o", str(out)]
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    partial = tmp_path / f"killed.mcap.{proc.pid}.partial"
     try:
         deadline = time.monotonic() + 60.0
-        while chunks_written(out) < 6:  # "a few chunks" (~0.75 s of simulated time)
+        while chunks_written(partial) < 6:  # "a few chunks" (~0.75 s of simulated time)
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the log did not grow"
             time.sleep(0.05)
@@ -81,16 +88,18 @@ def test_sigkilled_run_is_analysed_up_to_the_last_complete_chunk(tmp_path, seed)
         proc.stdout.close()
         proc.stderr.close()
     assert proc.returncode == -signal.SIGKILL
+    assert out.read_bytes() == EARLIER  # the destination is only replaced by a finished log
 
-    chunks = complete_chunks(out)
+    chunks = complete_chunks(partial)
     assert len(chunks) >= 6
     t_chunk = chunks[-1][0]  # newest message time of the last complete chunk
 
-    res = CliRunner().invoke(main, ["analyze", str(out), "--json"], catch_exceptions=False)
+    res = CliRunner().invoke(main, ["analyze", str(partial), "--json"], catch_exceptions=False)
     assert res.exit_code == 0, res.output
     assert "warning:" in res.stderr and "truncated" in res.stderr, res.stderr
+    assert "partial log" in res.stderr and "killed.mcap" in res.stderr, res.stderr
     r = json.loads(res.stdout)
-    assert r["status"] == "unfinished" and not r["log_complete"] and r["stopped_early"]
+    assert r["status"] == "unfinished" and not r["log_complete"] and r["stopped_early"] and r["partial"]
     assert "killed" in r["reason"] or "never finished" in r["reason"]
     # everything up to the last complete chunk was read, nothing after it exists; the signal topics reach
     # the writer in blocks of STAGE_ROWS steps, so the chunk's newest message (a scene update) may be up to
