@@ -11,11 +11,13 @@ overlaps the Python-level work. Where a chunk's Message Index records (written a
 numpy instead of walking the records one by one; otherwise (or if the index does not match the chunk)
 the chunk is walked.
 
-One code path serves complete and damaged files alike: the data section is read front to back and the
-scan stops at the first record that cannot be read (a truncated record, a file that ends without its
-footer, a chunk that does not decompress or fails its CRC). Everything read before that point is kept
-and the reason is reported in :attr:`ScanResult.warnings`. The summary section is never needed: every
-schema, channel and metadata record also appears in the data section.
+One code path serves complete and damaged files alike: the data section is read front to back, lazily
+(a window of :data:`LOOKAHEAD` chunks), and the scan stops at the first record that cannot be read (a
+truncated record, a file that ends without its footer, an opcode or length the data section cannot
+hold, as in a file padded with zeros after a crash, a chunk that does not decompress or fails its CRC).
+Everything read before that point is kept and the reason, with its byte offset, is reported in
+:attr:`ScanResult.warnings`; time and memory stay bounded whatever follows. The summary section is
+never needed: every schema, channel and metadata record also appears in the data section.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from __future__ import annotations
 import mmap
 import struct
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,8 +44,33 @@ OP_CHANNEL = 0x04
 OP_MESSAGE = 0x05
 OP_CHUNK = 0x06
 OP_MESSAGE_INDEX = 0x07
+OP_ATTACHMENT = 0x09
 OP_METADATA = 0x0C
 OP_DATA_END = 0x0F
+#: the opcodes a data section may hold (the summary-section records and opcode 0 cannot appear there)
+DATA_SECTION_OPS = frozenset(
+    (OP_HEADER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, OP_ATTACHMENT, OP_METADATA)
+    + (OP_DATA_END, OP_FOOTER)
+)
+#: opcodes from here on are private records (the specification: readers skip them)
+PRIVATE_OPS = 0x80
+#: the smallest content length of each record (its fixed fields and empty strings, maps and arrays)
+MIN_CONTENT = {
+    OP_HEADER: 8,
+    OP_FOOTER: 20,
+    OP_SCHEMA: 14,
+    OP_CHANNEL: 16,
+    OP_MESSAGE: 22,
+    OP_CHUNK: 40,
+    OP_MESSAGE_INDEX: 6,
+    OP_ATTACHMENT: 36,
+    OP_METADATA: 8,
+    OP_DATA_END: 4,
+}
+#: Message Index records kept per chunk (one per channel; channel ids are 16-bit)
+MAX_INDEX_RECORDS = 1 << 16
+#: the largest uncompressed chunk the scanner decompresses (a damaged header could claim anything)
+MAX_CHUNK_BYTES = 1 << 31
 
 #: bytes before a message's payload inside its record: opcode 1, length 8, channel 2, sequence 4,
 #: log time 8, publish time 8
@@ -349,10 +376,15 @@ class McapScanner:
             q = e
 
     # --- the pass ---------------------------------------------------------------------------------
-    def _top_level(self, buf: mmap.mmap | bytes) -> list[tuple[int, int, int]]:
-        """(opcode, content start, content end) of every readable top-level record of the data section."""
+    def _records(self, buf: mmap.mmap | bytes) -> Iterator[tuple[int, int, int]]:
+        """(opcode, content start, content end) of each top-level record of the data section, lazily.
+
+        Stops, with a warning saying where, at the first record that cannot be one of the data section:
+        a header cut off, an opcode the data section cannot hold (a zero byte: a file cut and padded with
+        zeros), a length below the record's minimum or past the end of the file. Each record read moves
+        at least 9 bytes on, so a damaged tail costs time and memory bounded by the bytes before it.
+        """
         size = len(buf)
-        items: list[tuple[int, int, int]] = []
         pos = len(MAGIC)
         res = self.result
         while True:
@@ -360,21 +392,48 @@ class McapScanner:
                 res.warnings.append(
                     f"the log ends after {pos} of {size} bytes without its footer (truncated?): analysing what was read"
                 )
-                return items
+                return
             op = buf[pos]
             (n,) = _U64.unpack_from(buf, pos + 1)
+            if op not in DATA_SECTION_OPS and op < PRIVATE_OPS:
+                res.warnings.append(
+                    f"no valid record at byte {pos} (opcode 0x{op:02x}; {size - pos} bytes not read: damaged or "
+                    "padded after a crash?): analysing what was read"
+                )
+                return
+            if n < MIN_CONTENT.get(op, 0):
+                res.warnings.append(
+                    f"record at byte {pos} is too short for its opcode 0x{op:02x} ({n} bytes; {size - pos} bytes not "
+                    "read: damaged?): analysing what was read"
+                )
+                return
             end = pos + 9 + n
             if end > size:
                 res.warnings.append(
                     f"record at byte {pos} runs past the end of the file ({size} bytes; truncated?): "
                     "analysing what was read"
                 )
-                return items
+                return
             if op in (OP_DATA_END, OP_FOOTER):
                 res.complete = True
-                return items
-            items.append((op, pos + 9, end))
+                return
+            yield op, pos + 9, end
             pos = end
+
+    def _units(self, records: Iterator[tuple[int, int, int]]) -> Iterator[tuple[int, int, int, list]]:
+        """The records grouped for processing: a chunk with the Message Index records that follow it
+        (at most :data:`MAX_INDEX_RECORDS`), every other record on its own (with an empty list)."""
+        unit: tuple[int, int, int, list] | None = None
+        for op, start, end in records:
+            if op == OP_MESSAGE_INDEX and unit is not None and unit[0] == OP_CHUNK:
+                if len(unit[3]) < MAX_INDEX_RECORDS:
+                    unit[3].append((start, end))
+                continue
+            if unit is not None:
+                yield unit
+            unit = (op, start, end, [])
+        if unit is not None:
+            yield unit
 
     def scan(self) -> ScanResult:
         """Read the file; raise :class:`NotMcapError` if it is not MCAP, else return what was read."""
@@ -395,14 +454,6 @@ class McapScanner:
 
     def _scan_records(self, buf: mmap.mmap, view: memoryview) -> None:
         res = self.result
-        items = self._top_level(buf)
-        # the Message Index records that follow each chunk
-        chunk_jobs: list[tuple[int, int, list[tuple[int, int]]]] = []
-        for op, start, end in items:
-            if op == OP_CHUNK:
-                chunk_jobs.append((start, end, []))
-            elif op == OP_MESSAGE_INDEX and chunk_jobs:
-                chunk_jobs[-1][2].append((start, end))
 
         def chunk_job(start: int, end: int, index_records: list[tuple[int, int]]) -> tuple[bytes, IndexedChunk | None]:
             _, _, usize, crc, clen = _CHUNK_HEAD.unpack_from(buf, start)
@@ -415,6 +466,8 @@ class McapScanner:
             pos += 8
             if pos + dlen > end:
                 raise DamagedRecord("chunk records run past the end of the chunk")
+            if usize > MAX_CHUNK_BYTES:
+                raise DamagedRecord(f"chunk claims {usize} bytes uncompressed (more than {MAX_CHUNK_BYTES})")
             payload = view[pos : pos + dlen]
             try:
                 data = _decompress(compression, payload, usize, crc)
@@ -427,23 +480,30 @@ class McapScanner:
                 return data, None
             return data, index_spans(data, indexes)
 
-        pending: deque = deque()
+        # units in file order; a chunk's decompression is submitted when it enters the window, so up to
+        # LOOKAHEAD chunks are decompressed ahead of the one being consumed
+        window: deque = deque()
+        units = self._units(self._records(buf))
         with ThreadPoolExecutor(max_workers=self.threads) if self.threads > 0 else _InlineExecutor() as pool:
-            chunk_items = iter(chunk_jobs)
 
             def refill() -> None:
-                while len(pending) < LOOKAHEAD:
-                    nxt = next(chunk_items, None)
+                while sum(1 for u in window if u[0] == OP_CHUNK) < LOOKAHEAD:
+                    nxt = next(units, None)
                     if nxt is None:
                         return
-                    pending.append(pool.submit(chunk_job, *nxt))
+                    op, start, end, index_records = nxt
+                    fut = pool.submit(chunk_job, start, end, index_records) if op == OP_CHUNK else None
+                    window.append((op, start, end, fut))
+                    if op != OP_CHUNK and len(window) > 4 * LOOKAHEAD:  # many small records: consume them
+                        return
 
-            refill()
+            where = "the start of the data section"
             try:
-                for op, start, end in items:
+                refill()
+                while window:
+                    op, start, end, fut = window.popleft()
                     where = f"the record at byte {start - 9}"
                     if op == OP_CHUNK:
-                        fut = pending.popleft()
                         refill()
                         data, indexed = fut.result()
                         if indexed is None:
@@ -453,22 +513,26 @@ class McapScanner:
                                 spans = indexed.spans(cid)
                                 if spans is not None:
                                     sink.extend(data, *spans)
-                    elif op == OP_MESSAGE:  # unchunked files
-                        cid, log_time = _MSG_HEAD.unpack_from(buf, start)
-                        sink = self._sinks.get(cid)
-                        if sink is not None:
-                            payload = bytes(buf[start:end])
-                            sink(payload, MESSAGE_PAYLOAD_OFFSET - 9, len(payload), log_time)
-                    elif op == OP_CHANNEL:
-                        self._on_channel(view[start:end])
-                    elif op == OP_SCHEMA:
-                        self._on_schema(view[start:end])
-                    elif op == OP_METADATA:
-                        name, values = parse_metadata(view[start:end])
-                        res.metadata[name] = values
+                        del data, indexed
+                    else:
+                        if op == OP_MESSAGE:  # unchunked files
+                            cid, log_time = _MSG_HEAD.unpack_from(buf, start)
+                            sink = self._sinks.get(cid)
+                            if sink is not None:
+                                payload = bytes(buf[start:end])
+                                sink(payload, MESSAGE_PAYLOAD_OFFSET - 9, len(payload), log_time)
+                        elif op == OP_CHANNEL:
+                            self._on_channel(view[start:end])
+                        elif op == OP_SCHEMA:
+                            self._on_schema(view[start:end])
+                        elif op == OP_METADATA:
+                            name, values = parse_metadata(view[start:end])
+                            res.metadata[name] = values
+                        refill()
             except (DamagedRecord, struct.error, UnicodeDecodeError) as exc:
                 res.complete = False
                 res.warnings.append(f"{where}: {exc}; stopped reading there, analysing what was read")
             finally:
-                for fut in pending:
-                    fut.cancel()
+                for _, _, _, fut in window:
+                    if fut is not None:
+                        fut.cancel()
