@@ -74,6 +74,26 @@ def _string(field: str, v: Any) -> str:
     return v
 
 
+#: the longest scenario name (UTF-8 bytes): it names the default output files (``<name>.mcap``, and a
+#: Monte Carlo run's ``<name>-mc-<method>-<run>``), which must fit a file name (255 bytes)
+MAX_NAME_BYTES = 200
+
+
+def _file_name(field: str, v: Any) -> str:
+    """A string that can be (part of) a file name: no path separators, no control characters, not ``.``
+    or ``..``, at most :data:`MAX_NAME_BYTES` bytes. Empty is allowed (the source's name is used)."""
+    _string(field, v)
+    if "/" in v or "\\" in v:
+        raise ScenarioError(field, v, "names the output file <name>.mcap: no '/' or '\\' allowed")
+    if any(ord(c) < 0x20 or ord(c) == 0x7F for c in v):
+        raise ScenarioError(field, v, "names the output file <name>.mcap: no control characters allowed")
+    if v in (".", ".."):
+        raise ScenarioError(field, v, "names the output file <name>.mcap: '.' and '..' are not names")
+    if len(v.encode("utf-8")) > MAX_NAME_BYTES:
+        raise ScenarioError(field, f"{v[:40]}...", f"longer than {MAX_NAME_BYTES} bytes (it names the output file)")
+    return v
+
+
 def _array(field: str, v: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     """A numeric array of the given shape (None = any length); returns float64."""
     try:
@@ -115,7 +135,7 @@ def _require(field: str, table: dict, key: str) -> Any:
 def validate(sc: dict) -> int:
     """Check every field of a fully merged scenario; return the number of followers N."""
     top = {
-        "name": _string,
+        "name": _file_name,
         "description": _string,
         "extends": _string,
         "method": lambda f, v: _choice(f, v, METHODS),

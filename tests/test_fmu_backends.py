@@ -178,18 +178,22 @@ def test_cli_bad_gain_in_an_fmu_is_bad_input(tmp_path, backend):
 
 @pytest.mark.parametrize("backend, status", [("fmu2", "discard"), ("fmu3", "error")])
 def test_failed_fmu_step_stops_the_run_with_a_clear_message(tmp_path, backend, status):
-    """tau < h is only detected when the outer loop steps: the FMU returns an error status from doStep."""
-    out = tmp_path / "failed.mcap"
+    """An FMU that fails in doStep (here tau < h, which the outer loop only detects when it steps) stops
+    the run with the FMU's message. The scenario checks refuse tau < h before any run
+    (``scenarios.checks``), so the run is given the scenario with the check bypassed."""
     res = CliRunner().invoke(
-        main,
-        ["run", "--set", f"outer.backend={backend}", "--set", "outer.tau=0.0005", "--set", "duration=0.05"]
-        + ["-q", "-o", str(out)],
+        main, ["run", "--set", f"outer.backend={backend}", "--set", "outer.tau=0.0005", "-q", "-o", str(tmp_path / "x")]
     )
-    assert res.exit_code == 1
+    assert res.exit_code == 2 and "outer.tau" in res.stderr and not (tmp_path / "x").exists()
+    out = tmp_path / "failed.mcap"
+    sc = load_scenario(None, [f"outer.backend={backend}", "duration=0.05"])
+    sc["controllers"]["aftntsc"]["outer"]["tau"] = 0.0005
+    result = run_scenario(sc, out)
+    assert result.exit_code == 1 and result.status == "component_error"
     expected = (
-        "stopped: component 'outer' failed at t = 0.000000 s: step h = 0.001 s exceeds the filter time "
+        "component 'outer' failed at t = 0.000000 s: step h = 0.001 s exceeds the filter time "
         f"constant tau = 0.0005 s (FMU doStep -> {status})"
     )
-    assert expected in res.output
+    assert expected in result.reason
     events = signal_messages(out, "/events")
     assert events[-1]["kind"] == "component_error" and "exceeds the filter time constant" in events[-1]["message"]
