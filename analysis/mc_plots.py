@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from quadfleet.analysis.metrics import global_error
-from quadfleet.analysis.plots import _colors, _figure, _positive, envelope, save
+from quadfleet.analysis.plots import _colors, _figure, _positive, envelope, make_folder, save
 from quadfleet.analysis.runseries import RunSeries, load_run
 from quadfleet.runlog.reader import LogFormatError
 
@@ -195,7 +195,7 @@ def plot_montecarlo(
     study_dir = Path(study_dir)
     summary = load_summary(study_dir)
     outdir = Path(outdir) if outdir is not None else study_dir / "figures"
-    outdir.mkdir(parents=True, exist_ok=True)
+    make_folder(outdir)
     say = warn or (lambda _msg: None)
     st = summary["study"]
     window = float(st["window_s"])
@@ -301,5 +301,5 @@ def plot_sweep(sweep_dir: str | Path, outdir: str | Path | None = None) -> Path:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise LogFormatError(f"{path}: cannot read the sweep summary ({exc})") from None
     outdir = Path(outdir) if outdir is not None else sweep_dir / "figures"
-    outdir.mkdir(parents=True, exist_ok=True)
+    make_folder(outdir)
     return save(fig_sweep(summary), outdir / "sweep.png")

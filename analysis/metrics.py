@@ -1,14 +1,20 @@
-"""The paper's performance metrics as pure functions of whole time series (spec §6).
+"""The paper's performance metrics of time series (spec §6), whole or block by block.
 
 Every function takes the sample times ``t`` (T,) in s and fleet arrays whose first axis is time and
-second the follower, vectorised over the whole series (no per-sample Python loops). Followers, pairs
-and obstacles are reported 1-based, as in the paper. They are shared by ``quadfleet analyze`` and the
+second the follower, vectorised over the series (no per-sample Python loops). Followers, pairs and
+obstacles are reported 1-based, as in the paper. They are shared by ``quadfleet analyze`` and the
 Monte Carlo study.
 
 - :func:`settling` / :func:`convergence_time`: "enters and stays" convergence time T_c(δ) (§6.1);
 - :func:`min_pair_separation`, :func:`min_obstacle_distance`: the safety metrics (§6.2);
 - :func:`peak`: the largest magnitude of a signal (thrust, torque) with follower and time;
 - :func:`population_statistics`: mean and population variance (divide by n, Remark 6, §6.3).
+
+The safety minima and the peaks also come as trackers fed block by block (:class:`PairMinimumTracker`,
+:class:`ObstacleMinimaTracker`, :class:`PeakSeries`), so that a log is measured in one pass with memory
+linear in the followers (``analysis.runstream``); the whole-series functions are those trackers fed
+once, so both give the same numbers, ties included. Non-finite values (a diverged run) count as
+missing, and no numpy warning is raised for them.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from quadfleet.analysis import pairsearch
 from quadfleet.components.formation import formation_error
 
 #: time tolerance when comparing sample times with a window end (sample times are multiples of 1 ns)
@@ -212,30 +219,46 @@ def _argmin_finite(d2: np.ndarray) -> int:
     return k if np.isfinite(d2.flat[k]) else -1
 
 
+class PairMinimumTracker:
+    """The minimum separation over all pairs (:func:`min_pair_separation`) of a series given in blocks
+    (``update`` in time order); the pair search is ``analysis.pairsearch`` (O(N) memory per block)."""
+
+    def __init__(self) -> None:
+        self._d2 = math.inf
+        self._found: tuple[int, int, int, float] | None = None  # sample index, i, j (0-based), time
+
+    def update(self, t: np.ndarray, positions: np.ndarray, first_index: int = 0) -> None:
+        """The samples ``first_index``, ... of the series: times (B,), positions (B, N, 3)."""
+        if len(t) == 0 or positions.shape[1] < 2:
+            return
+        with np.errstate(over="ignore", invalid="ignore"):
+            got = pairsearch.block_minimum(positions, self._d2)
+        if got is not None:
+            d2, k, i, j = got
+            self._d2 = d2
+            self._found = (first_index + k, i, j, float(t[k]))
+
+    def result(self) -> PairMinimum | None:
+        if self._found is None:
+            return None
+        k, i, j, time = self._found
+        return PairMinimum(math.sqrt(self._d2), (i + 1, j + 1), time, k)
+
+
 def min_pair_separation(t: np.ndarray, positions: np.ndarray) -> PairMinimum | None:
     """min over t and all pairs i < j of ‖p_i(t) − p_j(t)‖ (``None`` for fewer than two followers).
 
-    Computed at every given sample (the full logged rate); non-finite samples are skipped.
+    Computed at every given sample (the full logged rate); non-finite samples are skipped. Ties: the
+    earliest sample, then the pair first in (i, j) order.
     """
     t = np.asarray(t, dtype=float)
     n = positions.shape[1]
     if n < 2 or len(t) == 0:
         return None
-    ii, jj = pair_indices(n)
-    best = (math.inf, -1, -1)
+    tracker = PairMinimumTracker()
     for b in range(0, len(t), BLOCK):
-        block = positions[b : b + BLOCK]
-        d2 = _squared_distances(block[:, ii, :], block[:, jj, :])
-        flat = _argmin_finite(d2)
-        if flat < 0:
-            continue
-        k, p = divmod(flat, d2.shape[1])
-        if d2[k, p] < best[0]:
-            best = (float(d2[k, p]), b + k, p)
-    value, k, p = best
-    if k < 0:
-        return None
-    return PairMinimum(math.sqrt(value), (int(ii[p]) + 1, int(jj[p]) + 1), float(t[k]), k)
+        tracker.update(t[b : b + BLOCK], positions[b : b + BLOCK], b)
+    return tracker.result()
 
 
 def obstacle_distances(positions: np.ndarray, centers: np.ndarray) -> np.ndarray:
@@ -244,24 +267,46 @@ def obstacle_distances(positions: np.ndarray, centers: np.ndarray) -> np.ndarray
     return np.sqrt(_squared_distances(positions[:, :, None, :], centers[None, None, :, :]))
 
 
+class ObstacleMinimaTracker:
+    """The closest approach to each obstacle centre (:func:`per_obstacle_minima`) of a series given in
+    blocks (``update`` in time order); memory: one entry per obstacle."""
+
+    def __init__(self, centers: np.ndarray):
+        self.centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+        self._best: list[tuple[float, int, int, float] | None] = [None] * len(self.centers)
+
+    def update(self, t: np.ndarray, positions: np.ndarray, first_index: int = 0) -> None:
+        if len(t) == 0 or positions.shape[1] == 0:
+            return
+        with np.errstate(over="ignore", invalid="ignore"):
+            for o, center in enumerate(self.centers):
+                d2 = _squared_distances(positions, center[None, None, :])  # (B, N)
+                flat = _argmin_finite(d2)
+                if flat < 0:
+                    continue
+                k, j = divmod(flat, d2.shape[1])
+                best = self._best[o]
+                if best is None or d2[k, j] < best[0]:
+                    self._best[o] = (float(d2[k, j]), first_index + k, j, float(t[k]))
+
+    def result(self) -> list[ObstacleMinimum]:
+        """Per obstacle that some finite sample came near, in obstacle order."""
+        return [
+            ObstacleMinimum(math.sqrt(b[0]), b[2] + 1, o + 1, b[3], b[1])
+            for o, b in enumerate(self._best)
+            if b is not None
+        ]
+
+
 def per_obstacle_minima(t: np.ndarray, positions: np.ndarray, centers: np.ndarray) -> list[ObstacleMinimum]:
     """The closest approach to each obstacle (over all followers and times), obstacle by obstacle.
 
     Obstacles that no finite sample comes near (all NaN) are left out.
     """
     t = np.asarray(t, dtype=float)
-    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
-    if len(centers) == 0 or len(t) == 0 or positions.shape[1] == 0:
-        return []
-    out = []
-    for o in range(len(centers)):
-        d2 = _squared_distances(positions, centers[o][None, None, :])  # (T, N)
-        flat = _argmin_finite(d2)
-        if flat < 0:
-            continue
-        k, j = divmod(flat, d2.shape[1])
-        out.append(ObstacleMinimum(math.sqrt(float(d2[k, j])), j + 1, o + 1, float(t[k]), k))
-    return out
+    tracker = ObstacleMinimaTracker(centers)
+    tracker.update(t, positions)
+    return tracker.result()
 
 
 def min_obstacle_distance(t: np.ndarray, positions: np.ndarray, centers: np.ndarray) -> ObstacleMinimum | None:
@@ -285,23 +330,59 @@ class Peak:
         return asdict(self)
 
 
+def magnitudes(values: np.ndarray) -> np.ndarray:
+    """|x_j(t)| of scalars (T, N) or ‖x_j(t)‖ of vectors (T, N, d); non-finite magnitudes are -inf."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        mag = np.abs(values) if values.ndim == 2 else row_norm(values)
+    return np.where(np.isfinite(mag), mag, -np.inf)
+
+
+class PeakSeries:
+    """Per sample, the largest magnitude over the followers and which follower (the first) has it:
+    what :func:`peak` needs, kept as (T,) arrays so that peaks after any start time can be taken later
+    (``peak(start)``), from a series given in blocks (``update`` in time order)."""
+
+    def __init__(self) -> None:
+        self._t: list[np.ndarray] = []
+        self._max: list[np.ndarray] = []
+        self._who: list[np.ndarray] = []
+
+    def update(self, t: np.ndarray, values: np.ndarray) -> None:
+        if len(t) == 0:
+            return
+        mag = magnitudes(values)
+        if mag.shape[1] == 0:
+            return
+        who = np.argmax(mag, axis=1)
+        self._t.append(np.asarray(t, dtype=float))
+        self._max.append(mag[np.arange(len(who)), who])
+        self._who.append(who)
+
+    def peak(self, start: float | None = None) -> Peak | None:
+        """The peak over the samples at or after ``start`` (all of them for None)."""
+        if not self._t:
+            return None
+        t, m, who = (np.concatenate(x) for x in (self._t, self._max, self._who))
+        if start is not None:
+            keep = t >= start - TIME_EPS
+            t, m, who = t[keep], m[keep], who[keep]
+        if m.size == 0:
+            return None
+        k = int(np.argmax(m))
+        if not np.isfinite(m[k]):
+            return None
+        return Peak(float(m[k]), int(who[k]) + 1, float(t[k]))
+
+
 def peak(t: np.ndarray, values: np.ndarray, start: float | None = None) -> Peak | None:
     """max over t ≥ start and followers of |x_j(t)| (scalars, (T, N)) or ‖x_j(t)‖ (vectors, (T, N, d)).
 
-    Non-finite samples are skipped; ``None`` if nothing finite remains.
+    Non-finite samples are skipped; ``None`` if nothing finite remains. Ties: the earliest sample, then
+    the first follower.
     """
-    t = np.asarray(t, dtype=float)
-    mag = np.abs(values) if values.ndim == 2 else row_norm(values)
-    if start is not None:
-        keep = t >= start - TIME_EPS
-        t, mag = t[keep], mag[keep]
-    if mag.size == 0:
-        return None
-    mag = np.where(np.isfinite(mag), mag, -np.inf)
-    k, j = np.unravel_index(int(np.argmax(mag)), mag.shape)
-    if not np.isfinite(mag[k, j]):
-        return None
-    return Peak(float(mag[k, j]), int(j) + 1, float(t[k]))
+    series = PeakSeries()
+    series.update(np.asarray(t, dtype=float), values)
+    return series.peak(start)
 
 
 # --- statistics over runs (§6.3) -------------------------------------------------------------------------

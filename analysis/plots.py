@@ -15,6 +15,7 @@ envelope per pixel column so that chattering signals keep their extent.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -31,6 +32,7 @@ from quadfleet.analysis.metrics import (
 )
 from quadfleet.analysis.report import disturbance_hold
 from quadfleet.analysis.runseries import RunSeries, load_run
+from quadfleet.files import write_bytes
 from quadfleet.runlog.reader import SIGNALS_INNER, SIGNALS_OUTER
 
 if TYPE_CHECKING:
@@ -435,9 +437,25 @@ def _unique_stems(paths: Sequence[Path]) -> list[str]:
     return [s if stems.count(s) == 1 else f"{s}-{k + 1}" for k, s in enumerate(stems)]
 
 
+def make_folder(path: Path) -> None:
+    """Create the figures' folder (and its parents); OutputError naming it if the OS refuses."""
+    from quadfleet.errors import OutputError
+    from quadfleet.files import describe
+
+    if path.exists() and not path.is_dir():
+        raise OutputError(path, "is a file, expected a folder", "--output")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(path, describe(exc), "--output") from None
+
+
 def save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
-    return path
+    """``fig`` as a PNG at ``path``, written beside it and moved into place (never a half-written
+    figure); :class:`~quadfleet.errors.OutputError` if it cannot be written."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI)
+    return write_bytes(path, buf.getvalue())
 
 
 def plot_logs(paths: Sequence[str | Path], outdir: str | Path, warn: Callable[[str], None] | None = None) -> list[Path]:
@@ -447,18 +465,20 @@ def plot_logs(paths: Sequence[str | Path], outdir: str | Path, warn: Callable[[s
     outdir = Path(outdir)
     paths = [Path(p) for p in paths]
     runs = [load_run(p, PLOT_FIELDS) for p in paths]
-    outdir.mkdir(parents=True, exist_ok=True)  # only once every log was read: a bad log leaves no folder
+    make_folder(outdir)  # only once every log was read: a bad log leaves no folder
     for path, run in zip(paths, runs):
         for w in run.log.warnings:
             if warn is not None:
                 warn(f"{path}: {w}")
     written = []
-    for stem, run in zip(_unique_stems(paths), runs):
-        for name, make in RUN_FIGURES.items():
-            fig = make(run)
-            if fig is not None:
-                written.append(save(fig, outdir / f"{stem}_{name}.png"))
-    if len(runs) > 1:
-        for name, make in COMPARISON_FIGURES.items():
-            written.append(save(make(runs), outdir / f"comparison_{name}.png"))
+    # a diverged run's series hold inf and NaN: they are plotted as gaps, without numpy's warnings
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        for stem, run in zip(_unique_stems(paths), runs):
+            for name, make in RUN_FIGURES.items():
+                fig = make(run)
+                if fig is not None:
+                    written.append(save(fig, outdir / f"{stem}_{name}.png"))
+        if len(runs) > 1:
+            for name, make in COMPARISON_FIGURES.items():
+                written.append(save(make(runs), outdir / f"comparison_{name}.png"))
     return written

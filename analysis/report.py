@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from quadfleet.analysis import metrics
-from quadfleet.analysis.runseries import RunSeries, load_run
+from quadfleet.analysis.runseries import RunSeries
+from quadfleet.analysis.runstream import RunSummary, measure_run, summarize_run
 
 DEFAULT_THRESHOLD = 0.1  # m, spec §6.1
 DEFAULT_WINDOW = 15.0  # s, before the first avoidance activation at 16.8 s
@@ -129,15 +130,34 @@ def _max_or_none(*xs: float | None) -> float | None:
     return None if any(x is None for x in xs) else max(xs)  # type: ignore[type-var]
 
 
-def run_status(run: RunSeries) -> dict[str, Any]:
-    """How the run ended: the ``run`` metadata, the ``/events``, non-finite states, a truncated file."""
+#: the name a run gives its log while writing it (``quadfleet.files.partial_path``): ``<name>.<pid>.partial``
+_PARTIAL_NAME = re.compile(r"^(?P<dest>.+)\.(?P<pid>\d+)\.partial$")
+
+
+def partial_note(path: str | Path) -> str | None:
+    """What a file named like a run's partial log is (None for other names)."""
+    m = _PARTIAL_NAME.match(Path(path).name)
+    if m is None:
+        return None
+    return (
+        f"'{Path(path).name}' is the partial log of a run (process {m['pid']}) that was writing "
+        f"'{m['dest']}' and did not finish (killed?); it is read as far as it was written"
+    )
+
+
+def run_status(run: RunSummary) -> dict[str, Any]:
+    """How the run ended: the ``run`` metadata, the ``/events``, non-finite states, a truncated file.
+
+    ``partial``: the log does not hold the whole run (no ``run`` record, cut or damaged, or ended by an
+    OS error while it was written).
+    """
     meta = run.log.run
     t_last = float(run.t[-1]) if len(run.t) else math.nan
     events = [
         {"time_s": _num(e.get("t")), "kind": str(e.get("kind", "")), "message": str(e.get("message", ""))}
         for e in run.events
     ]
-    finite = np.all(np.isfinite(run.positions), axis=(1, 2))
+    finite = run.finite
     nonfinite_at = float(run.t[np.argmin(finite)]) if not finite.all() else None
     if meta is not None:
         status = meta.get("status", "unknown")
@@ -162,6 +182,7 @@ def run_status(run: RunSeries) -> dict[str, Any]:
     step = run.step or 0.0
     short = duration is not None and (t_last < duration - 0.5 * step - metrics.TIME_EPS)
     stopped_early = status != "completed" or short or not run.log.complete
+    partial = meta is None or not run.log.complete or status == "output_error"
     return {
         "status": status,
         "reason": reason,
@@ -172,18 +193,19 @@ def run_status(run: RunSeries) -> dict[str, Any]:
         "diverged": bool(diverged),
         "stopped_early": bool(stopped_early),
         "log_complete": bool(run.log.complete),
+        "partial": bool(partial),
         "events": events,
     }
 
 
-def _sampling(run: RunSeries) -> tuple[dict[str, Any], list[str]]:
+def _sampling(run: RunSummary) -> tuple[dict[str, Any], list[str]]:
     notes = []
     dt = float(np.median(np.diff(run.t))) if len(run.t) > 1 else math.nan
     out = {
         "plant_samples": len(run.t),
         "plant_rate_hz": round_significant(1.0 / dt) if dt > 0 else None,
-        "outer_samples": len(run.outer) if run.outer is not None else 0,
-        "inner_samples": len(run.inner) if run.inner is not None else 0,
+        "outer_samples": run.outer_samples,
+        "inner_samples": run.inner_samples,
     }
     step = run.step
     if step and dt > 1.5 * step:
@@ -195,7 +217,7 @@ def _sampling(run: RunSeries) -> tuple[dict[str, Any], list[str]]:
 
 
 def analyze_run(
-    run: RunSeries,
+    run: RunSummary | RunSeries,
     threshold: float = DEFAULT_THRESHOLD,
     window: float = DEFAULT_WINDOW,
     attitude_threshold: float = DEFAULT_ATTITUDE_THRESHOLD,
@@ -205,12 +227,18 @@ def analyze_run(
     """Every metric of one run as a JSON-ready dict (followers, pairs and obstacles 1-based).
 
     ``hold`` (s): how long the errors must stay within their thresholds before the window ends for
-    T_c and T_q to count; ``None``: :func:`disturbance_hold` of the run's scenario.
+    T_c and T_q to count; ``None``: :func:`disturbance_hold` of the run's scenario. ``run``: the
+    one-pass reductions (``runstream.RunSummary``) or a whole series (reduced here first).
     """
+    if isinstance(run, RunSeries):
+        run = summarize_run(run)
     hold = disturbance_hold(run.scenario) if hold is None else float(hold)
     status = run_status(run)
     sampling, notes = _sampling(run)
     warnings = list(run.log.warnings)
+    note = partial_note(run.log.path)
+    if note is not None:
+        warnings.append(note)
     out: dict[str, Any] = {
         "log": str(run.log.path),
         "scenario": run.name,
@@ -226,7 +254,7 @@ def analyze_run(
     }
 
     # --- convergence (§6.1) ---------------------------------------------------------------------
-    err = metrics.global_error(run.formation_error_norm)
+    err = run.error
     pos = metrics.settling(run.t, err, threshold, window, hold=hold)
     out["initial_error_m"] = _num(err[0]) if len(err) else None
     out["window_end_s"] = _num(pos.window_end)
@@ -244,14 +272,13 @@ def analyze_run(
             "convergence time can be reported; use a longer window or --hold"
         )
 
-    att = run.attitude_error()
+    att = run.attitude
     if att is None:
         out["attitude_convergence_time_s"] = None
         out["attitude_convergence_reason"] = "the log has no inner-loop attitude_error"
         att_err = None
     else:
-        t_q, q = att
-        att_err = metrics.global_error(metrics.row_norm(q[..., :3]))
+        t_q, att_err = att
         s_q = metrics.settling(t_q, att_err, attitude_threshold, window, hold=hold)
         out["attitude_convergence_time_s"] = _num(s_q.time)
         out["attitude_convergence_reason"] = s_q.reason
@@ -273,7 +300,7 @@ def analyze_run(
 
     # --- safety (§6.2) --------------------------------------------------------------------------
     r_in, r_out = run.repulsion_radii
-    sep = metrics.min_pair_separation(run.t, run.positions)
+    sep = run.separation
     if sep is None:
         out["min_separation"] = None
     else:
@@ -281,21 +308,21 @@ def analyze_run(
         d["repulsion_inner_radius_m"] = r_in
         d["below_repulsion_inner_radius"] = bool(r_in is not None and sep.value_m < r_in)
         out["min_separation"] = d
-    per = metrics.per_obstacle_minima(run.t, run.positions, run.obstacle_centers)
+    per = run.obstacle_minima
     obs = min(per, key=lambda m: m.value_m) if per else None  # = metrics.min_obstacle_distance
     out["min_obstacle_distance"] = _obstacle_entry(run, obs) if obs is not None else None
     out["obstacle_minima"] = [_obstacle_entry(run, m) for m in per]
 
     # --- peaks ----------------------------------------------------------------------------------
     t_c = pos.time
-    for key, series, name in (("thrust_N", run.outer, "thrust"), ("torque_Nm", run.inner, "torque")):
-        if series is None or name not in series:
+    for key, series in (("thrust_N", run.thrust), ("torque_Nm", run.torque)):
+        if series is None:
             out[f"peak_{key}"] = None
             out[f"peak_{key}_after_convergence"] = None
             continue
-        p = metrics.peak(series.t, series[name])
+        p = series.peak()
         out[f"peak_{key}"] = p.to_dict() if p else None
-        q = metrics.peak(series.t, series[name], start=t_c) if t_c is not None else None
+        q = series.peak(start=t_c) if t_c is not None else None
         out[f"peak_{key}_after_convergence"] = q.to_dict() if q else None
 
     out["notes"] = notes
@@ -303,7 +330,7 @@ def analyze_run(
     return jsonable(out)
 
 
-def _obstacle_entry(run: RunSeries, m: metrics.ObstacleMinimum) -> dict[str, Any]:
+def _obstacle_entry(run: RunSummary, m: metrics.ObstacleMinimum) -> dict[str, Any]:
     d = m.to_dict()
     ob = run.obstacles[m.obstacle - 1]
     d["inner_radius_m"] = _num(ob["inner_radius"])
@@ -320,8 +347,9 @@ def analyze_log(
     residual_span: float = DEFAULT_RESIDUAL_SPAN,
     hold: float | None = None,
 ) -> dict[str, Any]:
-    """Read a log (only the topics the report needs) and analyse it; see :func:`analyze_run`."""
-    return analyze_run(load_run(path), threshold, window, attitude_threshold, residual_span, hold)
+    """Read a log (only the topics the report needs, in one pass: ``runstream.measure_run``) and analyse
+    it; see :func:`analyze_run`."""
+    return analyze_run(measure_run(path), threshold, window, attitude_threshold, residual_span, hold)
 
 
 # --- the human-readable table -------------------------------------------------------------------------
@@ -343,6 +371,9 @@ def format_table(r: dict[str, Any]) -> str:
     head = end_summary(r["status"], r["t_end_s"], r.get("failed_at_s"), r.get("duration_s"))
     add("run", head + (f": {r['reason']}" if r["reason"] else ""))
     add("diverged / stopped early", f"{'yes' if r['diverged'] else 'no'} / {'yes' if r['stopped_early'] else 'no'}")
+    if r.get("partial"):
+        why = "not finished by its run" if r["status"] in ("unfinished", "output_error") else "cut or damaged"
+        add("partial log", f"{why}: the metrics are over what it holds, up to t = {_s(r['last_sample_s'])}")
     smp = r["sampling"]
     rate = f" ({smp['plant_rate_hz']:.0f} Hz)" if smp.get("plant_rate_hz") else ""
     add("samples", f"plant {smp['plant_samples']}{rate}, outer {smp['outer_samples']}, inner {smp['inner_samples']}")

@@ -69,29 +69,16 @@ def _get(d: Mapping[str, Any] | None, *keys: str, default: Any = None) -> Any:
     return node
 
 
-@dataclass
-class RunSeries:
-    """A run's series on the plant's logged grid ``t`` (plus the controller topics on their own grids)."""
+class ScenarioFacts:
+    """What a run's scenario metadata says (name, method, duration, step, radii) and its events, for an
+    object with a ``log`` (:class:`LogData`): shared by :class:`RunSeries` (the whole series) and
+    ``analysis.runstream.RunSummary`` (one pass, reductions only)."""
 
     log: LogData
-    t: np.ndarray  # (T,) s
-    t_ns: np.ndarray
-    positions: np.ndarray  # (T, N, 3) m
-    leader: np.ndarray  # (T, 3) m, p0 at the plant times
-    offsets: np.ndarray  # (N, 3) m, D_j
-    xi: np.ndarray  # (T, N, 3) m, formation errors p_j - p0 - D_j
-    obstacles: list[dict] = field(default_factory=list)
-    outer: Series | None = None
-    inner: Series | None = None
 
-    # --- scenario facts ------------------------------------------------------------------------------
     @property
     def scenario(self) -> dict:
         return self.log.scenario or {}
-
-    @property
-    def n(self) -> int:
-        return self.positions.shape[1]
 
     @property
     def name(self) -> str:
@@ -125,6 +112,30 @@ class RunSeries:
         )
 
     @property
+    def events(self) -> list[dict]:
+        return self.log.messages.get(EVENTS, [])
+
+
+@dataclass
+class RunSeries(ScenarioFacts):
+    """A run's series on the plant's logged grid ``t`` (plus the controller topics on their own grids)."""
+
+    log: LogData
+    t: np.ndarray  # (T,) s
+    t_ns: np.ndarray
+    positions: np.ndarray  # (T, N, 3) m
+    leader: np.ndarray  # (T, 3) m, p0 at the plant times
+    offsets: np.ndarray  # (N, 3) m, D_j
+    xi: np.ndarray  # (T, N, 3) m, formation errors p_j - p0 - D_j
+    obstacles: list[dict] = field(default_factory=list)
+    outer: Series | None = None
+    inner: Series | None = None
+
+    @property
+    def n(self) -> int:
+        return self.positions.shape[1]
+
+    @property
     def obstacle_centers(self) -> np.ndarray:
         return np.array([o["center"] for o in self.obstacles], dtype=float).reshape(-1, 3)
 
@@ -140,12 +151,8 @@ class RunSeries:
             return None
         return self.inner.t, self.inner["attitude_error"]
 
-    @property
-    def events(self) -> list[dict]:
-        return self.log.messages.get(EVENTS, [])
 
-
-def _obstacles(scenario: dict | None) -> list[dict]:
+def obstacles_of(scenario: dict | None) -> list[dict]:
     out = []
     for k, ob in enumerate(_get(scenario, "obstacles", default=[]) or [], start=1):
         try:
@@ -189,7 +196,8 @@ def load_run(
         raise LogFormatError(
             f"{log.path}: formation.offsets has shape {offsets.shape}, the plant logs {positions.shape[1]} followers"
         )
-    p0 = align(leader.t_ns, leader["leader_position"], plant.t_ns)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged leader: NaN/inf, no warnings
+        p0 = align(leader.t_ns, leader["leader_position"], plant.t_ns)
     # plant samples outside the leader's time range (a log cut between two topics' messages) are dropped
     inside = (plant.t_ns >= leader.t_ns[0]) & (plant.t_ns <= leader.t_ns[-1])
     if not inside.any():
@@ -197,7 +205,8 @@ def load_run(
     t_ns = plant.t_ns[inside]
     positions = positions[inside]
     p0 = p0[inside]
-    xi = formation_error_series(positions, p0, offsets)
+    with np.errstate(over="ignore", invalid="ignore"):
+        xi = formation_error_series(positions, p0, offsets)
     return RunSeries(
         log=log,
         t=t_ns / 1e9,
@@ -206,7 +215,7 @@ def load_run(
         leader=p0,
         offsets=offsets,
         xi=xi,
-        obstacles=_obstacles(log.scenario),
+        obstacles=obstacles_of(log.scenario),
         outer=log.series.get(SIGNALS_OUTER),
         inner=log.series.get(SIGNALS_INNER),
     )

@@ -75,6 +75,8 @@ class LogData:
     topics: dict[str, ChannelInfo]
     complete: bool
     warnings: list[str] = field(default_factory=list)
+    #: messages per streamed topic (:func:`stream_log`; empty for :func:`read_log`, see ``series``)
+    counts: dict[str, int] = field(default_factory=dict)
 
     @property
     def run(self) -> dict[str, str] | None:
@@ -312,25 +314,26 @@ def _parse_pieces(topic: str, name: str, pieces: list[bytes], shape: tuple[int, 
     return flat.reshape((n,) + shape)
 
 
-class _CdrExtractor:
-    """Decodes the wanted fields of one CDR topic: per chunk, one gather and one structured view."""
+class _CdrStream:
+    """Decodes the wanted fields of one CDR topic, per chunk (one gather and one structured view), and
+    hands each block to ``consumer(t_ns (M,), {name: (M, *shape)})`` as it is read."""
 
-    def __init__(self, topic: str, names: Iterable[str], lay: cdr.CdrLayout):
+    def __init__(self, topic: str, names: Iterable[str], lay: cdr.CdrLayout, consumer=None):
         self.topic = topic
         self.layout = lay
         have = {f.name for f in lay.fields}
         self.wanted = [n for n in dict.fromkeys(names) if n in have]  # fields it lacks are not extracted
         self.size = cdr.HEADER + lay.size
-        self.times: list[np.ndarray] = []
-        self.blocks: dict[str, list[np.ndarray]] = {n: [] for n in self.wanted}
+        self.consumer = consumer
+        self.count = 0
         self.warning: str | None = None
 
     def __call__(self, data: bytes, start: int, end: int, log_time: int) -> None:
         self.extend(data, [start], [end], [log_time])
 
     def extend(self, data: bytes, starts: list[int], ends: list[int], log_times: list[int]) -> None:
-        """Keep the messages ``data[starts[k]:ends[k]]``; a malformed one raises :class:`DamagedRecord`
-        after the messages before it were kept."""
+        """Decode the messages ``data[starts[k]:ends[k]]``; a malformed one raises :class:`DamagedRecord`
+        after the messages before it were handed on."""
         if not starts:
             return
         s = np.asarray(starts, dtype=np.int64)
@@ -350,11 +353,27 @@ class _CdrExtractor:
             reason = f"a '{self.topic}' message is not little-endian CDR"
         if good:
             values = cdr.decode_fields(self.layout, data, s[:good], self.wanted)
-            for name in self.wanted:
-                self.blocks[name].append(values[name])
-            self.times.append(np.asarray(log_times[:good], dtype=np.int64))
+            self.count += good
+            self.take(np.asarray(log_times[:good], dtype=np.int64), values)
         if reason is not None:
             raise DamagedRecord(reason)
+
+    def take(self, t_ns: np.ndarray, values: dict[str, np.ndarray]) -> None:
+        self.consumer(t_ns, values)
+
+
+class _CdrExtractor(_CdrStream):
+    """:class:`_CdrStream` that keeps every block and joins them into a :class:`Series`."""
+
+    def __init__(self, topic: str, names: Iterable[str], lay: cdr.CdrLayout):
+        super().__init__(topic, names, lay)
+        self.times: list[np.ndarray] = []
+        self.blocks: dict[str, list[np.ndarray]] = {n: [] for n in self.wanted}
+
+    def take(self, t_ns: np.ndarray, values: dict[str, np.ndarray]) -> None:
+        for name in self.wanted:
+            self.blocks[name].append(values[name])
+        self.times.append(t_ns)
 
     def series(self) -> Series:
         t_ns = np.concatenate(self.times) if self.times else np.zeros(0, dtype=np.int64)
@@ -407,9 +426,7 @@ def read_log(
     read up to the first unreadable record; :attr:`LogData.warnings` says where it stopped.
     Topics a log does not have are simply absent from :attr:`LogData.series` (see :meth:`LogData.require`).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise LogFormatError(f"{path}: no such file")
+    path = _input_file(path)
     extractors: dict[str, _FieldExtractor | _CdrExtractor] = {}
     collectors: dict[str, _MessageCollector] = {}
     collect = set(collect)
@@ -443,13 +460,7 @@ def read_log(
     except OSError as exc:
         raise LogFormatError(f"{path}: cannot read ({exc})") from None
     warnings = list(res.warnings) + schema_warnings
-    scenario = None
-    toml_text = res.metadata.get("scenario", {}).get("toml")
-    if toml_text is not None:
-        try:
-            scenario = tomllib.loads(toml_text)
-        except tomllib.TOMLDecodeError as exc:
-            warnings.append(f"the scenario metadata is not valid TOML ({exc})")
+    scenario = _scenario(res.metadata, warnings)
     series = {topic: ex.series() for topic, ex in extractors.items()}
     warnings += [ex.warning for ex in extractors.values() if ex.warning]
     return LogData(
@@ -462,3 +473,95 @@ def read_log(
         complete=res.complete,
         warnings=warnings,
     )
+
+
+class NotStreamable(LogFormatError):
+    """The log cannot be read in one streaming pass (a JSON topic, messages out of time order, metadata
+    after the data): the caller reads it whole instead (:func:`read_log`)."""
+
+
+def stream_log(
+    path: str | Path,
+    streams: Mapping[str, tuple[Iterable[str], Any]],
+    collect: Iterable[str] = (EVENTS,),
+    threads: int = DECOMPRESS_THREADS,
+    on_scan: Any = None,
+) -> LogData:
+    """One pass over a log handing each block of ``streams[topic] = (fields, consumer)`` to its consumer
+    (``consumer(t_ns, {field: array})``, blocks in file order) instead of keeping the series.
+
+    ``on_scan(result)`` is called with the scanner's live :class:`ScanResult` before the pass (a
+    consumer may read the metadata met so far). The returned :class:`LogData` has no ``series``; its
+    ``counts`` give the messages each streamed topic had. Raises :class:`NotStreamable` if a streamed
+    topic is not CDR, and :class:`LogFormatError` as :func:`read_log` does.
+    """
+    path = _input_file(path)
+    sinks: dict[str, _CdrStream] = {}
+    collectors: dict[str, _MessageCollector] = {}
+    collect = set(collect)
+    schema_warnings: list[str] = []
+
+    def select(ch: ChannelInfo):
+        if ch.topic in streams and ch.topic not in sinks:
+            if ch.message_encoding != "cdr" or ch.schema_encoding != "ros2msg":
+                raise NotStreamable(f"{path}: topic '{ch.topic}' is {ch.message_encoding}, not CDR")
+            try:
+                lay = cdr.parse_ros2msg(ch.schema_data.decode("utf-8", "replace"))
+            except cdr.CdrSchemaError as exc:
+                schema_warnings.append(f"topic '{ch.topic}': schema not readable ({exc}); skipped")
+                return None
+            names, consumer = streams[ch.topic]
+            sinks[ch.topic] = _CdrStream(ch.topic, names, lay, consumer)
+            return sinks[ch.topic]
+        if ch.message_encoding == "json" and ch.topic in collect and ch.topic not in collectors:
+            collectors[ch.topic] = _MessageCollector(ch.topic)
+            return collectors[ch.topic]
+        return None
+
+    scanner = McapScanner(path, select, threads)
+    if on_scan is not None:
+        on_scan(scanner.result)
+    try:
+        res = scanner.scan()
+    except NotMcapError as exc:
+        raise LogFormatError(str(exc)) from None
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot read ({exc})") from None
+    warnings = list(res.warnings) + schema_warnings
+    scenario = _scenario(res.metadata, warnings)
+    log = LogData(
+        path=path,
+        metadata=res.metadata,
+        scenario=scenario,
+        series={},
+        messages={topic: c.messages for topic, c in collectors.items()},
+        topics={ch.topic: ch for ch in res.channels.values()},
+        complete=res.complete,
+        warnings=warnings,
+    )
+    log.counts = {topic: sink.count for topic, sink in sinks.items()}
+    return log
+
+
+def _input_file(path: str | Path) -> Path:
+    """``path`` if it is a readable regular file, else :class:`LogFormatError` saying what it is."""
+    path = Path(path)
+    if not path.exists():
+        raise LogFormatError(f"{path}: no such file")
+    if path.is_dir():
+        raise LogFormatError(f"{path}: is a folder, expected a log file")
+    if not path.is_file():
+        raise LogFormatError(f"{path}: is not a regular file (a FIFO or a device?), expected a log file")
+    return path
+
+
+def _scenario(metadata: dict[str, dict[str, str]], warnings: list[str]) -> dict[str, Any] | None:
+    """The ``scenario`` metadata's TOML as a dict (None, with a warning, if it is not valid TOML)."""
+    toml_text = metadata.get("scenario", {}).get("toml")
+    if toml_text is None:
+        return None
+    try:
+        return tomllib.loads(toml_text)
+    except tomllib.TOMLDecodeError as exc:
+        warnings.append(f"the scenario metadata is not valid TOML ({exc})")
+        return None
