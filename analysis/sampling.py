@@ -16,6 +16,10 @@ the R runs of a smaller one with the same seed. The same draws are used for ever
 numbers: the methods are compared on identical initial states).
 
 Velocities and body rates are not drawn (v(0) = ω(0) = 0 in the paper; the scenario's values are kept).
+
+:class:`LazyDraws` gives the same draws run by run without computing the others: every draw is one
+64-bit output of the PCG64 stream (a uniform double), so run r's draws start 6 N outputs into the
+stream per earlier run, and ``PCG64.advance`` jumps there. A study of 100,000 runs holds none of them.
 """
 
 from __future__ import annotations
@@ -69,6 +73,10 @@ class InitialStateDraws:
     def initial_position(self) -> np.ndarray:
         """p_j(0) = p_j^nominal + u_j, (R, N, 3)."""
         return self.nominal_position[None, :, :] + self.position_offset
+
+    def run(self, r: int) -> tuple[np.ndarray, np.ndarray]:
+        """(position offset (N, 3), quaternion (N, 4)) of run ``r`` (0-based)."""
+        return self.position_offset[r], self.quaternion[r]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record of the draws (floats written with full precision round-trip exactly)."""
@@ -143,3 +151,90 @@ def draw_initial_states(
         position_half_width=float(position_half_width),
         vector_half_width=float(vector_half_width),
     )
+
+
+class LazyDraws:
+    """The draws of :func:`draw_initial_states` for any run, computed when asked for (O(N) memory).
+
+    ``run(r)`` (0-based) gives the same position offsets and quaternion as the eager draws' run r,
+    bit for bit (tests/test_sampling.py): the generator is advanced past the 6 N uniform doubles of
+    each earlier run (two (N, 3) draws per run, one 64-bit output each).
+    """
+
+    def __init__(
+        self,
+        nominal_position: np.ndarray,
+        runs: int,
+        seed: int,
+        position_half_width: float = POSITION_HALF_WIDTH,
+        vector_half_width: float = VECTOR_HALF_WIDTH,
+    ):
+        draw_initial_states(nominal_position, 1, seed, position_half_width, vector_half_width)  # the checks
+        if runs < 1:
+            raise ValueError(f"runs must be >= 1, got {runs}")
+        self.seed = int(seed)
+        self.nominal_position = np.array(nominal_position, dtype=float)
+        self.runs = int(runs)
+        self.position_half_width = float(position_half_width)
+        self.vector_half_width = float(vector_half_width)
+
+    @property
+    def followers(self) -> int:
+        return self.nominal_position.shape[0]
+
+    def run(self, r: int) -> tuple[np.ndarray, np.ndarray]:
+        """(position offset (N, 3), quaternion (N, 4)) of run ``r`` (0-based)."""
+        if not 0 <= r < self.runs:
+            raise IndexError(f"run {r} of {self.runs}")
+        n = self.followers
+        bits = np.random.PCG64(self.seed)
+        bits.advance(r * 6 * n)
+        rng = np.random.Generator(bits)
+        offset = rng.uniform(-self.position_half_width, self.position_half_width, size=(n, 3))
+        vector = rng.uniform(-self.vector_half_width, self.vector_half_width, size=(n, 3))
+        return offset, quaternion_from_vector_part(vector)
+
+    def initial_position_of(self, r: int) -> np.ndarray:
+        return self.nominal_position + self.run(r)[0]
+
+    def eager(self) -> InitialStateDraws:
+        """Every run's draws at once (for small studies and tests: memory R x N)."""
+        return draw_initial_states(
+            self.nominal_position, self.runs, self.seed, self.position_half_width, self.vector_half_width
+        )
+
+    @property
+    def position_offset(self) -> np.ndarray:
+        return self.eager().position_offset
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return self.eager().quaternion
+
+    @property
+    def initial_position(self) -> np.ndarray:
+        return self.eager().initial_position
+
+    def header(self) -> dict[str, Any]:
+        """:meth:`InitialStateDraws.to_dict` without its ``draws`` (written before them, run by run)."""
+        return {
+            "seed": self.seed,
+            "generator": GENERATOR,
+            "numpy": np.__version__,
+            "order": DRAW_ORDER,
+            "position_half_width_m": self.position_half_width,
+            "vector_half_width": self.vector_half_width,
+            "runs": self.runs,
+            "followers": self.followers,
+            "nominal_position": self.nominal_position.tolist(),
+        }
+
+    def entry(self, r: int) -> dict[str, Any]:
+        """One run's entry of ``draws`` in :meth:`InitialStateDraws.to_dict`."""
+        offset, quaternion = self.run(r)
+        return {
+            "run": r + 1,
+            "position_offset": offset.tolist(),
+            "initial_position": (self.nominal_position + offset).tolist(),
+            "initial_quaternion": quaternion.tolist(),
+        }

@@ -6,7 +6,6 @@ and the analysis are imported when the command runs.
 
 from __future__ import annotations
 
-import signal
 import sys
 
 import click
@@ -50,7 +49,7 @@ def _floats(text: str) -> tuple[float, ...]:
     "-o",
     "--output",
     "outdir",
-    type=click.Path(file_okay=False),
+    metavar="DIR",
     default="montecarlo",
     show_default=True,
     help="Study folder: table1.md/.csv, summary.json, runs.csv, samples.json, runs/*.mcap.",
@@ -106,6 +105,13 @@ def _floats(text: str) -> tuple[float, ...]:
     "figures/sweep.png and one study folder per level (e.g. --sweep faults.links.failure_rate=0,0.1,0.5).",
 )
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@click.option(
+    "--max-steps",
+    type=click.IntRange(min=0),
+    default=10_000_000,
+    show_default=True,
+    help="Refuse runs of more communication steps than this (duration / timing.step); 0: no limit.",
+)
 def montecarlo(
     scenario: str | None,
     runs: int,
@@ -124,6 +130,7 @@ def montecarlo(
     extra_thresholds: str,
     sweep: str | None,
     quiet: bool,
+    max_steps: int,
 ) -> None:
     """Monte Carlo study (the paper's Simulation II): Table 1 of SCENARIO (default paper-sim1).
 
@@ -132,8 +139,10 @@ def montecarlo(
     and flown by every method. Each run is one task (local processes or a Dask cluster); its log is
     analysed like `quadfleet analyze` does. Table 1: mean convergence time, population variance
     (divide by n), min, max, failures. A run that fails or never settles is counted and listed, never
-    dropped. Exit 0 when the study finished (failed runs are results), 2 on bad input, 130/143 when
-    interrupted (the summary of the finished runs is still written).
+    dropped. The runs are prepared one at a time as workers take them (a large study starts at once).
+    Exit 0 when the study finished (failed runs are results), 2 on bad input or an executor that cannot
+    be used (nothing written), 1 if the tables cannot be written, 130/143 when interrupted (the summary
+    of the finished runs is still written).
     """
     from quadfleet.analysis.montecarlo import (
         ExecutorError,
@@ -147,7 +156,7 @@ def montecarlo(
         table_markdown,
     )
     from quadfleet.cli.progress import ProgressBar
-    from quadfleet.errors import ConnectionError_, ScenarioError
+    from quadfleet.errors import ConnectionError_, OutputError, ScenarioError
 
     def fail(exc: Exception) -> None:
         click.echo(f"error: {exc}", err=True)
@@ -169,6 +178,7 @@ def montecarlo(
         extra_thresholds=extra,
         keep_logs=not no_logs,
         hold=hold,
+        max_steps=max_steps or None,
     )
     if sweep is not None:
         _run_sweep_command(settings, sweep, executor, workers, outdir, as_json, quiet)
@@ -176,22 +186,23 @@ def montecarlo(
     try:
         dask_address(executor)
         study = prepare_study(settings, outdir)
-    except (ScenarioError, ConnectionError_, ExecutorError) as exc:
+    except (ScenarioError, ConnectionError_, ExecutorError, OutputError) as exc:
         fail(exc)
         return
 
     total = len(study.tasks)
     bar = None if quiet else ProgressBar(f"montecarlo {study.name} ({len(settings.methods)} x {runs} runs)")
-    counts = {"failed": 0, "not_settled": 0}
+    counts = {"failed": 0, "not_settled": 0, "done": 0}
 
     def progress(done: int, n: int, rec: dict) -> None:
+        counts["done"] = done
         outcome = classify(rec)
         if outcome in counts:
             counts[outcome] += 1
         if bar is not None:
             bar.update(done, n, f"{counts['failed']} failed, {counts['not_settled']} not settled")
 
-    summary, sigterm = _run_interruptible(lambda: run_study(study, executor, workers, progress), bar)
+    summary = _run_study_command(lambda: run_study(study, executor, workers, progress), bar, counts)
 
     for r in summary["runs"]:
         if r["outcome"] == "failed":
@@ -213,7 +224,12 @@ def montecarlo(
         click.echo(table_markdown(summary), nl=False)
     if ex["interrupted"]:
         click.echo("interrupted: the summary holds the runs that finished", err=True)
-        sys.exit(143 if sigterm else 130)
+        sys.exit(_interrupt_code(summary))
+
+
+def _interrupt_code(summary: dict) -> int:
+    """130 for SIGINT (or Ctrl-C without a handler), 143 for SIGTERM."""
+    return 143 if summary["execution"].get("interrupted_by") == "SIGTERM" else 130
 
 
 def _run_sweep_command(
@@ -231,26 +247,27 @@ def _run_sweep_command(
         sweep_markdown,
     )
     from quadfleet.cli.progress import ProgressBar
-    from quadfleet.errors import ConnectionError_, ScenarioError
+    from quadfleet.errors import ConnectionError_, OutputError, ScenarioError
 
     try:
         key, values = parse_sweep(spec)
         dask_address(executor)
         prepared = prepare_sweep(settings, key, values, outdir)
-    except (ScenarioError, ConnectionError_, ExecutorError) as exc:
+    except (ScenarioError, ConnectionError_, ExecutorError, OutputError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
     total = sum(len(s.tasks) for s in prepared.levels)
     label = f"sweep {key} ({len(values)} levels x {len(settings.methods)} x {settings.runs} runs)"
     bar = None if quiet else ProgressBar(label)
-    failed = [0]
+    counts = {"failed": 0, "done": 0}
 
     def progress(done: int, n: int, rec: dict) -> None:
-        failed[0] += classify(rec) != "settled"
+        counts["done"] = done
+        counts["failed"] += classify(rec) != "settled"
         if bar is not None:
-            bar.update(done, n, f"{failed[0]} failed or not settled")
+            bar.update(done, n, f"{counts['failed']} failed or not settled")
 
-    summary, sigterm = _run_interruptible(lambda: run_sweep(prepared, executor, workers, progress), bar)
+    summary = _run_study_command(lambda: run_sweep(prepared, executor, workers, progress), bar, counts)
     figure = None
     try:
         from quadfleet.analysis.mc_plots import plot_sweep
@@ -267,40 +284,31 @@ def _run_sweep_command(
     click.echo(dumps_json(summary) if as_json else sweep_markdown(summary), nl=False)
     if ex["interrupted"]:
         click.echo("interrupted: the tables hold the runs that finished", err=True)
-        sys.exit(143 if sigterm else 130)
+        sys.exit(_interrupt_code(summary))
 
 
-def _run_interruptible(run, bar) -> tuple[dict, bool]:
-    """Run a study with SIGTERM turned into the same clean interrupt as Ctrl-C (the finished runs are kept).
+def _run_study_command(run, bar, counts: dict) -> dict:
+    """Run a study (or sweep) and return its summary; the progress bar is closed on every path.
 
-    Returns the summary and whether SIGTERM (rather than SIGINT) stopped it; an executor failure is bad
-    input (exit 2). The progress bar is closed on every path.
+    An interrupt (SIGINT/SIGTERM, turned into ``Interrupted`` by the command's handlers, or Ctrl-C)
+    stops the runs and the summary of the finished ones is returned (``execution.interrupted``). An
+    executor that cannot be used is bad input (exit 2, nothing written); a study file that cannot be
+    written is exit 2 before the first run finished, 1 after (one line either way).
     """
     from quadfleet.analysis.montecarlo import ExecutorError
+    from quadfleet.errors import OutputError
 
-    received: list[int] = []
-
-    def on_sigterm(signum, frame) -> None:
-        received.append(signum)
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_sigterm) if _main_thread() else None
     try:
         summary = run()
-    except ExecutorError as exc:
+    except (ExecutorError, OutputError) as exc:
         if bar is not None:
             bar.close()
         click.echo(f"error: {exc}", err=True)
-        sys.exit(2)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        sys.exit(1 if isinstance(exc, OutputError) and counts.get("done") else 2)
+    except BaseException:
+        if bar is not None:
+            bar.close()
+        raise
     if bar is not None:
         bar.close()
-    return summary, bool(received)
-
-
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
+    return summary
