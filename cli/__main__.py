@@ -1,5 +1,5 @@
 """``python -m quadfleet.cli`` runs the ``quadfleet`` command."""
 
-from quadfleet.cli.main import entry
+from quadfleet.cli.entry import entry
 
 entry()

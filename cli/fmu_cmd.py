@@ -7,8 +7,6 @@ Each FMU is built (or taken from the build cache, ``quadfleet.fmus.build``), cop
 
 from __future__ import annotations
 
-import os
-import shutil
 import sys
 from pathlib import Path
 
@@ -20,7 +18,7 @@ import click
     "-o",
     "--output",
     "out_dir",
-    type=click.Path(file_okay=False),
+    metavar="DIR",
     default=".",
     show_default=True,
     help="Folder to write the FMUs to (created if missing).",
@@ -48,7 +46,8 @@ import click
 )
 def export_fmus(out_dir: str, fmi: str, agents: int, actuation: str, components: tuple[str, ...]) -> None:
     """Export the components as co-simulation FMUs (pythonfmu / pythonfmu3) and validate them with fmpy."""
-    from quadfleet.errors import ScenarioError
+    from quadfleet.errors import OutputError, ScenarioError
+    from quadfleet.files import write_bytes
     from quadfleet.fmus.build import COMPONENTS, build_fmu, unavailable_components, validate
 
     unknown = [c for c in components if c not in COMPONENTS]
@@ -92,9 +91,11 @@ def export_fmus(out_dir: str, fmi: str, agents: int, actuation: str, components:
                 click.echo(f"FAILED    {label}: {type(exc).__name__}: {exc}", err=True)
                 continue
             target = out / f"quadfleet_{name}_fmi{version}.fmu"
-            tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
-            shutil.copyfile(cached, tmp)
-            os.replace(tmp, target)
+            try:  # beside the destination, then moved into place: never a half-written FMU
+                write_bytes(target, Path(cached).read_bytes())
+            except OutputError as exc:
+                click.echo(f"error: {exc}", err=True)
+                sys.exit(2)
             problems = validate(target)
             if problems:
                 failures += 1

@@ -6,13 +6,15 @@ Exit codes: 0 success, 1 the run diverged or a component failed (the log is fini
 
 from __future__ import annotations
 
-import os
 import sys
-from pathlib import Path
 
 import click
 
 from quadfleet import __version__
+
+#: the default of ``--max-steps`` (``quadfleet.scenarios.checks.MAX_STEPS``, spelt here so that
+#: ``--help`` does not import the scenario modules)
+MAX_STEPS = 10_000_000
 
 
 def _fail_input(exc: Exception) -> None:
@@ -41,7 +43,7 @@ SLOW_START_HINT = (
 @click.option(
     "-o",
     "--output",
-    type=click.Path(dir_okay=False),
+    metavar="FILE",
     default=None,
     help="MCAP log to write (default: <scenario name>.mcap).",
 )
@@ -53,23 +55,32 @@ SLOW_START_HINT = (
     help="Override a scenario value, e.g. --set outer.k1=0.1 --set method=ftc (repeatable).",
 )
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def run(scenario: str | None, output: str | None, overrides: tuple[str, ...], quiet: bool) -> None:
-    """Run SCENARIO (a built-in name or a TOML file; default paper-sim1) and write an MCAP log."""
+@click.option(
+    "--max-steps",
+    type=click.IntRange(min=0),
+    default=MAX_STEPS,
+    show_default=True,
+    help="Refuse a run of more communication steps than this (duration / timing.step); 0: no limit.",
+)
+def run(scenario: str | None, output: str | None, overrides: tuple[str, ...], quiet: bool, max_steps: int) -> None:
+    """Run SCENARIO (a built-in name or a TOML file; default paper-sim1) and write an MCAP log.
+
+    The log is written beside its destination (<output>.<pid>.partial) and moved into place when the
+    run ends, so an earlier file survives every failure before that; a run killed with SIGKILL leaves
+    the partial file, which `quadfleet analyze` reads."""
     from quadfleet.cli.progress import ProgressBar
     from quadfleet.cosim.runner import run_scenario
-    from quadfleet.errors import ConnectionError_, ScenarioError
-    from quadfleet.scenarios.loader import DEFAULT_SCENARIO, load_scenario
+    from quadfleet.errors import ConnectionError_, OutputError, ScenarioError
+    from quadfleet.scenarios.loader import DEFAULT_SCENARIO, load_scenario, protected_files
 
     bar = None
     try:
-        sc = load_scenario(scenario, overrides)
+        sc = load_scenario(scenario, overrides, max_steps=max_steps or None)
         out = output or f"{sc.get('name') or (scenario or DEFAULT_SCENARIO)}.mcap"
-        if scenario and Path(scenario).is_file() and Path(out).resolve() == Path(scenario).resolve():
-            raise ScenarioError("--output", out, "is the scenario file itself")
         bar = None if quiet else ProgressBar(f"{sc.get('name', 'run')} [{sc['method']}]", float(sc["duration"]),
                                              slow_start_hint=SLOW_START_HINT)  # fmt: skip
-        result = run_scenario(sc, out, progress=None if bar is None else bar.update)
-    except (ScenarioError, ConnectionError_) as exc:
+        result = run_scenario(sc, out, progress=None if bar is None else bar.update, protect=protected_files(scenario))
+    except (ScenarioError, ConnectionError_, OutputError) as exc:
         _fail_input(exc)
         return
     finally:
@@ -111,7 +122,7 @@ def scenario_show(name: str, overrides: tuple[str, ...]) -> None:
     from quadfleet.scenarios.loader import dumps, load_scenario
 
     try:
-        sc = load_scenario(name, overrides)
+        sc = load_scenario(name, overrides, max_steps=None)
         click.echo(dumps(resolved_scenario(sc, build_system(sc))), nl=False)
     except (ScenarioError, ConnectionError_) as exc:
         _fail_input(exc)
@@ -131,20 +142,7 @@ scenario.add_command(grid)
 
 
 def entry() -> None:
-    """The console script: run the command, then leave without the FMU libraries' exit-time destructors.
+    """The command as earlier console scripts call it: :func:`quadfleet.cli.entry.entry`."""
+    from quadfleet.cli.entry import entry as run_command
 
-    The pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0) binaries sometimes corrupt the heap when the process
-    exits after loading an FMU, even a single one (exit code 134, "corrupted double-linked list";
-    docs/deviations.md); every log is finished by then, so a process that loaded an FMU ends with
-    ``os._exit`` and the command's own exit code.
-    """
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    if {"fmpy.fmi2", "fmpy.fmi3", "quadfleet.cosim.fmu_component"} & sys.modules.keys():
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    sys.exit(code)
+    run_command()

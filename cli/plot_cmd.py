@@ -12,19 +12,19 @@ import click
 
 
 @click.command()
-@click.argument("logs", nargs=-1, type=click.Path(exists=True, dir_okay=False))
+@click.argument("logs", nargs=-1, metavar="[LOGS]...")
 @click.option(
     "-o",
     "--output",
     "outdir",
-    type=click.Path(file_okay=False),
+    metavar="DIR",
     default=None,
     help="Folder for the PNG files (created if needed; default: figures, or DIR/figures with --montecarlo).",
 )
 @click.option(
     "--montecarlo",
     "mc_dir",
-    type=click.Path(exists=True, file_okay=False),
+    metavar="DIR",
     default=None,
     help="A 'quadfleet montecarlo' folder: Figs. 10-16 (every run overlaid) and the convergence times.",
 )
@@ -36,6 +36,7 @@ def plot(logs: tuple[str, ...], outdir: str | None, mc_dir: str | None) -> None:
     (when logged). With --montecarlo DIR, the Monte Carlo figures of a study folder. Prints the paths
     written."""
     from quadfleet.analysis.plots import plot_logs
+    from quadfleet.errors import OutputError
     from quadfleet.runlog.reader import LogFormatError
 
     if not logs and mc_dir is None:
@@ -47,7 +48,7 @@ def plot(logs: tuple[str, ...], outdir: str | None, mc_dir: str | None) -> None:
             from quadfleet.analysis.mc_plots import plot_montecarlo
 
             paths += plot_montecarlo(mc_dir, outdir, warn=warn)
-    except LogFormatError as exc:
+    except (LogFormatError, OutputError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
     except OSError as exc:

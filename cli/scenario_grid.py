@@ -38,7 +38,7 @@ import click
 @click.option(
     "-o",
     "--output",
-    type=click.Path(dir_okay=False, allow_dash=True),
+    metavar="FILE",
     default="-",
     help="TOML file to write (default: standard output).",
 )
@@ -54,7 +54,8 @@ def grid(
     output: str,
 ) -> None:
     """Write a generated scenario for N followers on a lattice (sparse graph, obstacles along the path)."""
-    from quadfleet.errors import ScenarioError
+    from quadfleet.errors import OutputError, ScenarioError
+    from quadfleet.files import write_text
     from quadfleet.scenarios.generator import grid_scenario
     from quadfleet.scenarios.loader import dumps
 
@@ -77,9 +78,8 @@ def grid(
         click.echo(text, nl=False)
         return
     try:
-        with open(output, "w") as fh:
-            fh.write(text)
-    except OSError as exc:
-        click.echo(f"error: cannot write {output}: {exc}", err=True)
+        write_text(output, text)  # beside the destination, then moved into place: never half-written
+    except OutputError as exc:
+        click.echo(f"error: {exc}", err=True)
         sys.exit(2)
     click.echo(f"wrote {output}: {sc['description']}", err=True)

@@ -1,0 +1,95 @@
+"""The ``quadfleet`` console script (and ``python -m quadfleet.cli``): signals handled from the first instant.
+
+This module imports nothing heavy: :func:`entry` installs the SIGINT/SIGTERM handlers before click and
+the command modules are imported, so a signal at any moment ends the command with exit 130 / 143 and
+one line on stderr, never a traceback or click's "Aborted!" (exit 1). The handler raises
+:class:`~quadfleet.errors.Interrupted`; on its way out every ``finally`` removes the temporary files of
+the command (an unstarted run log, a half-written table), and the parts that must finish cleanly install
+their own handlers meanwhile (a run's step loop stops at its next step and finishes its log; a Monte Carlo
+study stops its workers and writes the summary of the finished runs). A second signal while the first
+one is being handled is ignored, so that the clean-up itself is not cut short.
+
+Only the interpreter's own start-up (before this module runs, a few tens of ms) keeps Python's default
+behaviour: SIGINT raises KeyboardInterrupt, SIGTERM ends the process (the shell reports 130 / 143 either
+way).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import warnings
+
+from quadfleet.errors import Interrupted
+
+#: the first signal the command received (None: none)
+received: int | None = None
+
+
+def _on_signal(signum: int, frame: object) -> None:
+    global received
+    if received is not None:  # already stopping: let the clean-up finish
+        return
+    received = signum
+    raise Interrupted(signum)
+
+
+def install_signal_handlers() -> None:
+    """SIGINT and SIGTERM raise :class:`Interrupted` (in the main thread, where signals are handled).
+
+    A signal the command was started with ignored stays ignored, as Python itself does for SIGINT (a
+    shell starts background jobs with SIGINT ignored, so that Ctrl-C reaches only the foreground job).
+    """
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _on_signal)
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """Warnings as one line without the source file and line (library warnings reach users too)."""
+    return f"warning: {message}\n"
+
+
+def _say(line: str) -> None:
+    try:
+        sys.stderr.write(line + "\n")
+    except (OSError, ValueError):
+        pass
+
+
+def entry() -> None:
+    """Run the ``quadfleet`` command and exit with its code.
+
+    A process that loaded an FMU ends with ``os._exit``: the pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0)
+    binaries sometimes corrupt the heap in their exit-time destructors (exit code 134, "corrupted
+    double-linked list"; docs/deviations.md), after every log is finished.
+    """
+    install_signal_handlers()
+    warnings.formatwarning = _one_line_warning
+    try:
+        try:
+            from quadfleet.cli.main import main
+
+            main()
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except Interrupted as exc:
+        _say(f"interrupted by {signal.Signals(exc.signum).name}")
+        code = exc.exit_code
+    except OSError as exc:  # one the command did not expect (its own are reported where they happen)
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        _say(f"error: {exc.strerror or exc}{where}")
+        code = 1
+    except MemoryError:
+        _say("error: not enough memory")
+        code = 1
+    if {"fmpy.fmi2", "fmpy.fmi3", "quadfleet.cosim.fmu_component"} & sys.modules.keys():
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            pass
+        os._exit(code)
+    sys.exit(code)
