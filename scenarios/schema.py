@@ -27,6 +27,8 @@ FAULT_MODELS = ("sensing", "actuation", "links")
 BACKENDS = ("native", "fmu2", "fmu3")
 #: fleet: one plant, outer and inner loop for the whole fleet; per-vehicle: one of each per follower (N = 1)
 LAYOUTS = ("fleet", "per-vehicle")
+#: what the per-step log topics hold (``log.content``; docs/architecture.md, "Log layout")
+LOG_CONTENTS = ("compact", "full")
 #: sanity bounds that keep the runner's arithmetic finite (found by tests/test_fuzz_scenarios.py)
 MAX_SCENE_INTERVAL_STEPS = 1e15
 MAX_VEHICLE_RADIUS = 1e6
@@ -170,7 +172,8 @@ def validate(sc: dict) -> int:
     _integer("timing.plant_substeps", _require("timing", timing, "plant_substeps"), minimum=1)
 
     log = _table("log", _require("", sc, "log"))
-    _check_keys("log", log, dict.fromkeys(("every", "vehicle_every", "scene_rate", "trail_length")))
+    log_keys = ("every", "vehicle_every", "scene_rate", "trail_length", "content", "start_time")
+    _check_keys("log", log, dict.fromkeys(log_keys))
     _integer("log.every", _require("log", log, "every"), minimum=1)
     _integer("log.vehicle_every", _require("log", log, "vehicle_every"), minimum=1)
     scene_rate = _number("log.scene_rate", _require("log", log, "scene_rate"), positive=True)
@@ -179,6 +182,15 @@ def validate(sc: dict) -> int:
             "log.scene_rate", scene_rate, f"too small: at least {1.0 / (MAX_SCENE_INTERVAL_STEPS * step):.3g} Hz"
         )
     _integer("log.trail_length", _require("log", log, "trail_length"), minimum=0)
+    if "content" in log:  # optional: "compact" when not given
+        _choice("log.content", log["content"], LOG_CONTENTS)
+    if "start_time" in log:  # optional: runlog.foxglove.DEFAULT_START_TIME when not given
+        from quadfleet.runlog.foxglove import parse_start_time
+
+        try:
+            parse_start_time(log["start_time"])
+        except ValueError as exc:
+            raise ScenarioError("log.start_time", log["start_time"], str(exc)) from None
 
     fleet = _table("fleet", _require("", sc, "fleet"))
     fleet_keys = (
