@@ -11,8 +11,10 @@ nesting depth, learnt from the first message) and the texts of all messages are 
 call per field. A message that does not have the expected layout is parsed in full instead, so any
 valid JSON writer is read correctly, only slower. ``null`` (orjson's NaN/inf) becomes NaN.
 
-Times come from the records' log times (ns), which the writer sets to the message's ``t`` field: the
-time the values refer to (plant, leader: end of the step; controllers: the sample time t_k).
+Times come from the records' log times (ns), which the writer sets to the log's time base (the
+``time_base`` metadata, ``start_time_ns``; 0 in logs written before it) plus the message's ``t`` field:
+the time the values refer to (plant, leader: end of the step; controllers: the sample time t_k). The
+series hold the simulation times (the base subtracted).
 """
 
 from __future__ import annotations
@@ -390,6 +392,14 @@ class _MessageCollector:
             self(data, s, e, t)
 
 
+def time_base_ns(metadata: Mapping[str, Mapping[str, str]]) -> int:
+    """The log time of simulation time 0 (ns): the ``time_base`` metadata's ``start_time_ns``, else 0."""
+    try:
+        return int(metadata.get("time_base", {}).get("start_time_ns", 0))
+    except (TypeError, ValueError):
+        return 0
+
+
 # --- the entry point ------------------------------------------------------------------------------------
 
 
@@ -451,6 +461,10 @@ def read_log(
         except tomllib.TOMLDecodeError as exc:
             warnings.append(f"the scenario metadata is not valid TOML ({exc})")
     series = {topic: ex.series() for topic, ex in extractors.items()}
+    base = time_base_ns(res.metadata)
+    if base:
+        for s in series.values():
+            s.t_ns -= base
     warnings += [ex.warning for ex in extractors.values() if ex.warning]
     return LogData(
         path=path,
