@@ -30,6 +30,8 @@ import numpy as np
 
 from quadfleet.analysis import metrics
 from quadfleet.analysis.runseries import RunSeries, load_run
+from quadfleet.runlog import foxglove
+from quadfleet.runlog.reader import time_base_ns
 
 DEFAULT_THRESHOLD = 0.1  # m, spec §6.1
 DEFAULT_WINDOW = 15.0  # s, before the first avoidance activation at 16.8 s
@@ -133,10 +135,11 @@ def run_status(run: RunSeries) -> dict[str, Any]:
     """How the run ended: the ``run`` metadata, the ``/events``, non-finite states, a truncated file."""
     meta = run.log.run
     t_last = float(run.t[-1]) if len(run.t) else math.nan
-    events = [
-        {"time_s": _num(e.get("t")), "kind": str(e.get("kind", "")), "message": str(e.get("message", ""))}
-        for e in run.events
-    ]
+    base = time_base_ns(run.log.metadata)
+    events = []
+    for e in run.events:
+        t, kind, message = foxglove.event_fields(e, base)
+        events.append({"time_s": _num(t), "kind": kind, "message": message})
     finite = np.all(np.isfinite(run.positions), axis=(1, 2))
     nonfinite_at = float(run.t[np.argmin(finite)]) if not finite.all() else None
     if meta is not None:
@@ -411,4 +414,48 @@ def format_table(r: dict[str, Any]) -> str:
     for e in r.get("events", []):
         if e["kind"] not in ("started", "finished"):
             lines.append(f"event at {_s(e['time_s'])}: {e['kind']}: {e['message']}")
+    return "\n".join(lines) + "\n"
+
+
+# --- the few lines `quadfleet run` ends with ---------------------------------------------------------------
+
+
+def format_summary(r: dict[str, Any], wall_time: float | None = None, steps: int | None = None) -> str:
+    """The key metrics of a report in a few lines: how the run ended (with the wall time when given),
+    T_c and T_q, the steady residual, the closest approaches, the peaks after T_c, the log."""
+    head = end_summary(r["status"], r["t_end_s"], r.get("failed_at_s"), r.get("duration_s"))
+    if steps is not None and wall_time is not None:
+        rtf = (r["t_end_s"] or 0.0) / wall_time if wall_time > 0 else float("inf")
+        head += f"; {steps} steps in {wall_time:.2f} s wall (real-time factor {rtf:.1f})"
+    lines = [f"{head}; log: {r['log']}"]
+    tc, tq = r["convergence_time_s"], r["attitude_convergence_time_s"]
+    conv = f"T_c({r['threshold_m']:g} m) {_s(tc)}" + ("" if tc is not None else " (not settled)")
+    no_attitude = r.get("attitude_convergence_reason") == "the log has no inner-loop attitude_error"
+    conv += f", T_q({r['attitude_threshold']:g}) {_s(tq)}" + ("" if tq is not None or no_attitude else " (not settled)")
+    if r.get("steady_residual_m") is not None:
+        conv += f", steady residual {r['steady_residual_m']:.3g} m"
+    lines.append(conv)
+    sep = r.get("min_separation")
+    if sep is not None:
+        below = ", BELOW the repulsion inner radius" if sep.get("below_repulsion_inner_radius") else ""
+        lines.append(
+            f"min separation {sep['value_m']:.3f} m (pair {sep['pair'][0]}–{sep['pair'][1]}, "
+            f"t = {sep['time_s']:.3f} s{below})"
+        )
+    ob = r.get("min_obstacle_distance")
+    if ob is not None:
+        inside = [m["obstacle"] for m in r.get("obstacle_minima", []) if m.get("inside_inner_radius")]
+        note = f"; inside the inner radius of obstacle {', '.join(map(str, inside))}" if inside else ""
+        lines.append(
+            f"min obstacle distance {ob['value_m']:.3f} m (follower {ob['follower']}, obstacle {ob['obstacle']}, "
+            f"t = {ob['time_s']:.3f} s{note})"
+        )
+    peaks = []
+    for key, label, unit in (("thrust_N", "thrust", "N"), ("torque_Nm", "torque", "N·m")):
+        p, q = r.get(f"peak_{key}"), r.get(f"peak_{key}_after_convergence")
+        if p is not None:
+            after = f" ({q['value']:.4g} {unit} after T_c)" if q else ""
+            peaks.append(f"peak {label} {p['value']:.4g} {unit}{after}")
+    if peaks:
+        lines.append(", ".join(peaks))
     return "\n".join(lines) + "\n"

@@ -144,6 +144,16 @@ class RunSeries:
     def events(self) -> list[dict]:
         return self.log.messages.get(EVENTS, [])
 
+    def field(self, component: str, name: str) -> Series | None:
+        """The series of ``component`` that holds output ``name``: ``/signals/<component>`` (every logged
+        step) when it has it, else ``/detail/<component>`` (a compact log's lower-rate topic with every
+        output); ``None`` if neither was read with that field."""
+        for topic in (f"/signals/{component}", f"/detail/{component}"):
+            s = self.log.series.get(topic)
+            if s is not None and name in s and len(s):
+                return s
+        return None
+
 
 def _obstacles(scenario: dict | None) -> list[dict]:
     out = []

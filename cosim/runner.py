@@ -8,10 +8,11 @@ status in its ``run`` metadata and an ``/events`` message.
 
 from __future__ import annotations
 
+import functools
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,8 @@ from quadfleet.cosim.builder import build_system, internals, resolved_scenario
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.safety import SafetyMonitor
 from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
-from quadfleet.runlog.recorder import RunLog
+from quadfleet.runlog import foxglove
+from quadfleet.runlog.recorder import COMPACT_SIGNALS, RunLog
 from quadfleet.scenarios.loader import dumps
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -50,21 +52,45 @@ class RunResult:
         return self.t_end / self.wall_time if self.wall_time > 0 else float("inf")
 
 
+#: the libraries whose versions every log records (``software`` metadata), by distribution name
+LIBRARIES = ("numpy", "scipy", "numba", "mcap", "zstandard", "lz4", "orjson", "zlib-ng", "fmpy", "pythonfmu",
+             "pythonfmu3", "matplotlib", "click")  # fmt: skip
+
+
+@functools.lru_cache(maxsize=1)
 def software_versions() -> dict[str, str]:
+    """quadfleet's version, every library's (without importing them: start-up), Python's, the step path
+    and, when quadfleet runs from a git work tree, its commit (``git_commit``, ``git_dirty``)."""
     import importlib.metadata
 
-    import mcap
-    import orjson
+    out = {"quadfleet": quadfleet.__version__}
+    for name in LIBRARIES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    out["python"] = sys.version.split()[0]
+    out["native_step_path"] = jit.describe()
+    out.update(git_revision())
+    return out
 
-    return {
-        "quadfleet": quadfleet.__version__,
-        "numpy": np.__version__,
-        "scipy": importlib.metadata.version("scipy"),  # without importing scipy (start-up)
-        "mcap": getattr(mcap, "__version__", "unknown"),
-        "orjson": orjson.__version__,
-        "python": sys.version.split()[0],
-        "native_step_path": jit.describe(),
-    }
+
+def git_revision() -> dict[str, str]:
+    """``git_commit`` and ``git_dirty`` of the work tree quadfleet's own files are tracked in (an editable
+    install from a clone), or nothing (an installed wheel, no git, a file git does not track)."""
+    import subprocess
+
+    here = Path(quadfleet.__file__).resolve()
+    try:
+        run = lambda *args: subprocess.run(  # noqa: E731
+            ["git", "-C", str(here.parent), *args], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        run("ls-files", "--error-unmatch", here.name)  # fails unless this very file is tracked
+        commit = run("rev-parse", "HEAD")
+        dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"git_commit": commit, "git_dirty": "true" if dirty else "false"}
 
 
 def check_output_path(path: Path) -> Path:
@@ -98,12 +124,14 @@ def run_scenario(
     progress: Callable[[int, int], None] | None = None,
     handle_signals: bool = True,
     background_log: bool = True,
+    invocation: Mapping[str, str] | None = None,
 ) -> RunResult:
     """Run a validated scenario and write its MCAP log to ``output``.
 
     ``background_log``: on the compiled loop, compress and write the log's chunks on a second thread
     (a free core makes the run ~15 % faster; a Monte Carlo worker, whose siblings use the other cores,
-    passes False).
+    passes False). ``invocation``: how the run was started (command line, scenario source, overrides),
+    stored as the log's ``invocation`` metadata.
     """
     out = check_output_path(Path(output))
     compiled_loop.loop_mode()  # a bad QUADFLEET_STEP_LOOP fails before anything is written
@@ -131,6 +159,9 @@ def run_scenario(
                 pass
 
     log = RunLog(out, scenario_toml, software_versions())
+    log.set_start_time(str(sc["log"].get("start_time", foxglove.DEFAULT_START_TIME)))
+    if invocation:
+        log.add_metadata("invocation", dict(invocation))
     status, reason, code = "completed", "reached the end of the scenario", EXIT_OK
     extra: dict[str, str] = {}
     failed_at: float | None = None
@@ -144,9 +175,15 @@ def run_scenario(
         # sources would only repeat the same numbers
         hidden = {src.name for c in comps.values() for src in getattr(c, "sources", ())}
         logged = [n for n in system.order if n not in hidden]
+        content = str(sc["log"].get("content", "compact"))
         for name in logged:
-            role_internals = internals(comps[name], name) if name in ("outer", "inner") else None
-            log.add_component(comps[name], role_internals or None)
+            if content == "full":  # every output at every logged step, one follower's internals per topic
+                role_internals = internals(comps[name], name) if name in ("outer", "inner") else None
+                log.add_component(comps[name], role_internals or None)
+            elif name in COMPACT_SIGNALS:  # the metrics' outputs at every step, every output less often
+                log.add_component(comps[name], signals=COMPACT_SIGNALS[name], detail=True)
+            else:
+                log.add_component(comps[name])
         log.setup_scene(
             sc["obstacles"],
             len(sc["fleet"]["initial_position"]),
@@ -159,6 +196,7 @@ def run_scenario(
         for name in logged:
             if not sample_at_start[name]:
                 log.log_signals(name, 0.0)
+                log.log_vehicles(comps[name], 0.0)  # /detail of the plant and leader from t = 0 too
         log.end_step()
         net = comps.get("links")  # the link-failure model, if any: draw the active graph in the scene
 
@@ -192,7 +230,7 @@ def run_scenario(
                 idx = int(round(label / h))
                 if idx % log_every == 0:
                     log.log_signals(name, label)
-                if idx % vehicle_every == 0 and name in ("outer", "inner"):
+                if idx % vehicle_every == 0:
                     log.log_vehicles(comps[name], label)
             log.end_step()
 

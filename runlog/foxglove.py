@@ -1,32 +1,66 @@
-"""Foxglove message schemas and the byte templates of the 3D scene (``/scene``, ``/tf``) and ``/events``.
+"""Foxglove message schemas, frames, the log's time base and the byte templates of the 3D scene.
 
-The scene and transform messages are JSON ``foxglove.SceneUpdate`` / ``foxglove.FrameTransform``; the
-templates serialise the constant parts once so that a scene update costs one fill-in per number.
+Frames (``/tf``, one ``foxglove.FrameTransforms`` message per scene update): the root ``world`` is
+z-up (ENU: x east, y north, z up), as Foxglove's 3D panel draws it; ``ned`` (the simulation's frame,
+x north, y east, z down) hangs under it through a constant rotation, and each follower's body frame
+``quad<j>`` (front-right-down) under ``ned``. Every scene entity is in ``ned``, so the logged numbers
+stay the simulation's NED coordinates while the scene is drawn the right way up.
+
+Time base: a log time is ``start + round(t * 1e9)`` ns, ``t`` the simulation time in s and ``start``
+the scenario's ``log.start_time`` (default :data:`DEFAULT_START_TIME`), a fixed instant, so Foxglove shows
+a real date and the same scenario still gives the same bytes. The CDR messages keep ``t`` itself.
+
+The scene (``/scene``: leader, quadrotors, trails, links; ``/scene/static``: the obstacles, sent once)
+is JSON ``foxglove.SceneUpdate``; ``/events`` is ``foxglove.Log`` (Foxglove's Log panel). The templates
+serialise the constant parts once so that a scene update costs one fill-in per number.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
+import math
+
 import numpy as np
 import orjson
 
+#: the default ``log.start_time``: the instant simulation time 0 is logged at
+DEFAULT_START_TIME = "2024-01-01T00:00:00Z"
+#: the root frame (z-up, ENU), the simulation's frame (NED) and the followers' body frames
+ROOT_FRAME = "world"
+SIM_FRAME = "ned"
+#: the rotation of ``ned`` in ``world`` (x_world = y_ned, y_world = x_ned, z_world = -z_ned): 180° about
+#: the axis (1, 1, 0)/√2, as a foxglove quaternion
+NED_IN_WORLD = {"x": math.sqrt(0.5), "y": math.sqrt(0.5), "z": 0.0, "w": 0.0}
+#: decimals of the scene's positions (0.1 mm) and rotations: a picture needs no more, and shorter numbers
+#: make the JSON scene several times smaller (docs/architecture.md, "Log size")
+SCENE_POSITION_DECIMALS = 4
+SCENE_ROTATION_DECIMALS = 6
+
+
+def parse_start_time(text: str) -> int:
+    """``YYYY-MM-DDTHH:MM:SS[.ffffff]Z`` (UTC, or with a ``+HH:MM`` offset) as ns since 1970-01-01 UTC.
+
+    Raises ``ValueError`` for anything else (a time without an offset is ambiguous: refused).
+    """
+    if not isinstance(text, str):
+        raise ValueError("expected an ISO 8601 date and time string such as 2024-01-01T00:00:00Z")
+    value = text.strip()
+    when = _dt.datetime.fromisoformat(value[:-1] + "+00:00" if value.endswith(("Z", "z")) else value)
+    if when.tzinfo is None:
+        raise ValueError("give the time zone, e.g. 2024-01-01T00:00:00Z (UTC)")
+    delta = when - _dt.datetime(1970, 1, 1, tzinfo=_dt.timezone.utc)
+    ns = (delta.days * 86_400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+    if ns < 0:
+        raise ValueError("must not be before 1970-01-01T00:00:00Z")
+    return ns
+
 
 def log_time_ns(t: float) -> int:
-    """The log time of simulation time ``t``: whole nanoseconds (the same scenario gives the same bytes)."""
+    """Simulation time ``t`` in whole nanoseconds from the time base (the writer adds the base)."""
     return int(round(t * 1e9))
 
 
-EVENT_SCHEMA = {
-    "title": "quadfleet.Event",
-    "description": "Run status changes",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "simulation time [s]"},
-        "kind": {"type": "string", "description": "started | finished | diverged | component_error | interrupted"},
-        "message": {"type": "string"},
-    },
-    "required": ["t", "kind", "message"],
-}
-
+LOG_LEVELS = {"started": 2, "finished": 2, "interrupted": 3, "diverged": 4, "component_error": 4, "error": 4}
 _VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
 _QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
 _COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}, "required": list("rgba")}
@@ -41,6 +75,23 @@ _POSE = {
     "required": ["position", "orientation"],
 }
 
+#: ``foxglove.Log`` (Foxglove's Log panel): ``name`` is the event kind (started, finished, diverged,
+#: component_error, interrupted, error), ``level`` 2 INFO, 3 WARNING, 4 ERROR
+EVENT_SCHEMA = {
+    "title": "foxglove.Log",
+    "description": "A log message",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "level": {"type": "integer", "description": "0 UNKNOWN, 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL"},
+        "message": {"type": "string"},
+        "name": {"type": "string", "description": "the event: " + " | ".join(LOG_LEVELS)},
+        "file": {"type": "string"},
+        "line": {"type": "integer", "minimum": 0},
+    },
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+
 FRAME_TRANSFORM_SCHEMA = {
     "title": "foxglove.FrameTransform",
     "description": "A transform between two reference frames in 3D space",
@@ -53,6 +104,14 @@ FRAME_TRANSFORM_SCHEMA = {
         "rotation": _QUAT,
     },
     "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
+
+FRAME_TRANSFORMS_SCHEMA = {
+    "title": "foxglove.FrameTransforms",
+    "description": "An array of FrameTransform messages",
+    "type": "object",
+    "properties": {"transforms": {"type": "array", "items": FRAME_TRANSFORM_SCHEMA}},
+    "required": ["transforms"],
 }
 
 _SPHERE = {
@@ -152,25 +211,29 @@ PALETTE = [
 HOLE = "@quadfleet-scene-hole@"
 
 
-def stamp(t: float) -> dict:
-    """A foxglove ``Time`` of simulation time ``t`` (whole nanoseconds, as the log times)."""
-    ns = log_time_ns(t)
+def stamp(t: float, base_ns: int = 0) -> dict:
+    """A foxglove ``Time`` of simulation time ``t`` on the time base ``base_ns`` (whole ns, as the log times)."""
+    ns = base_ns + log_time_ns(t)
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def entity(t: float, eid: str, frame: str = "world", **prims: list) -> dict:
+def entity(t: float, eid: str, frame: str = SIM_FRAME, base_ns: int = 0, **prims: list) -> dict:
     """A foxglove ``SceneEntity`` of time ``t`` holding ``prims`` (e.g. ``spheres=[...]``), the other lists empty."""
-    return entity_at(stamp(t), eid, frame, **prims)
+    return entity_at(stamp(t, base_ns), eid, frame, **prims)
 
 
-def entity_at(stamp: dict | str, eid: str, frame: str = "world", **prims: list) -> dict:
-    """:func:`entity` with the time stamp given (a ``stamp`` dict, or ``HOLE`` in a template)."""
+def entity_at(stamp: dict | str, eid: str, frame: str = SIM_FRAME, **prims: list) -> dict:
+    """:func:`entity` with the time stamp given (a ``stamp`` dict, or ``HOLE`` in a template).
+
+    Entities live forever (``lifetime`` 0) until an update replaces them (same ``id``), and move with
+    their frame (``frame_locked``).
+    """
     ent = {
         "timestamp": stamp,
         "frame_id": frame,
         "id": eid,
         "lifetime": ZERO_TIME,
-        "frame_locked": frame != "world",
+        "frame_locked": True,
         "metadata": [],
         "arrows": [],
         "cubes": [],
@@ -188,6 +251,11 @@ def entity_at(stamp: dict | str, eid: str, frame: str = "world", **prims: list) 
 def xyz(p) -> dict:
     """A foxglove ``Vector3`` of the first three items of ``p`` as Python floats (orjson takes no numpy scalars)."""
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+def rounded(values: list[float], decimals: int) -> list[float]:
+    """``values`` rounded for the scene (NaN and infinities stay as they are; orjson writes them as null)."""
+    return [round(v, decimals) for v in values]
 
 
 def sphere(center, diameter: float, rgba) -> dict:
@@ -225,11 +293,11 @@ def template(obj: dict, holes: int) -> bytes:
 
 
 def quad_templates(j: int, diameter: float, trail: bool) -> tuple[bytes, bytes]:
-    """The ``/scene`` entity and ``/tf`` message templates (:func:`template`) of follower ``j`` (0-based).
+    """The ``/scene`` entity and the ``/tf`` transform templates (:func:`template`) of follower ``j`` (0-based).
 
     Entity holes: time stamp, sphere centre, the trail's points (only if ``trail``), label position;
-    ``/tf`` holes: time stamp, translation, rotation. The label floats 0.5 below the sphere; the trail is
-    a LINE_STRIP of the last positions.
+    transform holes: time stamp, translation, rotation (``ned`` to ``quad<j+1>``). The label floats
+    0.5 m above the sphere (NED z - 0.5); the trail is a LINE_STRIP of the last positions.
     """
     r, g, b = PALETTE[j % len(PALETTE)]
     prims: dict[str, list] = {
@@ -259,22 +327,31 @@ def quad_templates(j: int, diameter: float, trail: bool) -> tuple[bytes, bytes]:
             }
         ]
     entity = template(entity_at(HOLE, f"quad{j + 1}", **prims), 4 if trail else 3)
-    tf = {
-        "timestamp": HOLE,
-        "parent_frame_id": "world",
-        "child_frame_id": f"quad{j + 1}",
-        "translation": HOLE,
-        "rotation": HOLE,
+    return entity, template(transform(HOLE, SIM_FRAME, f"quad{j + 1}", HOLE, HOLE), 3)
+
+
+def transform(stamp: dict | str, parent: str, child: str, translation: dict | str, rotation: dict | str) -> dict:
+    """A ``foxglove.FrameTransform``: ``child``'s pose in ``parent`` (parent coordinates = R child + t)."""
+    return {
+        "timestamp": stamp,
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": translation,
+        "rotation": rotation,
     }
-    return entity, template(tf, 3)
 
 
-def obstacles_leader_template(obstacles: list[dict]) -> bytes:
-    """The obstacle entities and the leader entity, comma-joined, as one :func:`template`.
+#: the ``world`` to ``ned`` transform (hole: the time stamp); the first of every ``/tf`` message
+ROOT_TRANSFORM_TEMPLATE = template(
+    transform(HOLE, ROOT_FRAME, SIM_FRAME, {"x": 0.0, "y": 0.0, "z": 0.0}, NED_IN_WORLD), 1
+)
+#: the ``/tf`` message around its transforms
+TRANSFORMS_TEMPLATE = template({"transforms": [HOLE]}, 1)
 
-    Holes: one time stamp per obstacle, then the leader's stamp and centre. An obstacle is three
-    concentric spheres: its body, the inner and the outer avoidance radius.
-    """
+
+def static_scene(obstacles: list[dict], stamp: dict) -> bytes:
+    """The ``/scene/static`` message: every obstacle as three concentric spheres (its body, the inner
+    and the outer avoidance radius), written once at the start of the log (the obstacles do not move)."""
     entities = []
     for k, ob in enumerate(obstacles, start=1):
         c = ob["center"]
@@ -283,10 +360,13 @@ def obstacles_leader_template(obstacles: list[dict]) -> bytes:
             sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
             sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
         ]
-        entities.append(template(entity_at(HOLE, f"obstacle{k}", spheres=spheres), 1))
-    leader = entity_at(HOLE, "leader", spheres=[sphere_at(HOLE, 0.4, (1.0, 1.0, 1.0, 0.9))])
-    entities.append(template(leader, 2))
-    return b",".join(entities)
+        entities.append(entity_at(stamp, f"obstacle{k}", spheres=spheres))
+    return orjson.dumps({"deletions": [], "entities": entities})
+
+
+def leader_template() -> bytes:
+    """The leader's entity as a :func:`template`; holes: the time stamp, the centre."""
+    return template(entity_at(HOLE, "leader", spheres=[sphere_at(HOLE, 0.4, (1.0, 1.0, 1.0, 0.9))]), 2)
 
 
 def links_template() -> bytes:
@@ -316,7 +396,7 @@ def link_points(centres: list[bytes], leader_at: bytes, active: np.ndarray, lead
 
     One segment per active undirected edge (i < j, either direction active), then one per active leader
     link (leader to follower); ``centres`` and ``leader_at`` are the orjson bytes of the followers' and
-    the leader's positions as :func:`xyz` gives them.
+    the leader's positions as the scene gives them.
     """
     up = np.asarray(active) > 0.0
     rows, cols = np.nonzero(np.triu(up | up.T, 1))
@@ -326,3 +406,24 @@ def link_points(centres: list[bytes], leader_at: bytes, active: np.ndarray, lead
     for j in np.flatnonzero(np.asarray(leader_active) > 0.0).tolist():
         points += (leader_at, centres[j])
     return b",".join(points)
+
+
+def event_message(stamp: dict, kind: str, message: str) -> bytes:
+    """One ``/events`` message (``foxglove.Log``): the event ``kind`` as ``name``, its level, the text."""
+    return orjson.dumps(
+        {"timestamp": stamp, "level": LOG_LEVELS.get(kind, 2), "message": message, "name": kind, "file": "", "line": 0}
+    )
+
+
+def event_fields(msg: dict, base_ns: int = 0) -> tuple[float | None, str, str]:
+    """(simulation time in s, kind, text) of an ``/events`` message: ``foxglove.Log`` on the time base
+    ``base_ns``, or the ``{"t", "kind", "message"}`` objects of logs written before it."""
+    if "kind" in msg or "t" in msg:
+        t = msg.get("t")
+        t = float(t) if isinstance(t, (int, float)) else None
+        return t, str(msg.get("kind", "")), str(msg.get("message", ""))
+    ts = msg.get("timestamp")
+    t = None
+    if isinstance(ts, dict) and isinstance(ts.get("sec"), int) and isinstance(ts.get("nsec"), int):
+        t = (ts["sec"] * 1_000_000_000 + ts["nsec"] - base_ns) / 1e9
+    return t, str(msg.get("name", "")), str(msg.get("message", ""))

@@ -4,10 +4,13 @@ The numeric topics (``/signals/<component>`` every logged communication step, ``
 are fixed-layout CDR messages with a ``ros2msg`` schema generated from the component's variable table
 (field names, shapes, units and descriptions in the schema's comments; :mod:`quadfleet.cosim.cdr`):
 Foxglove, the ROS 2 tools and ``mcap-ros2-support`` decode them without quadfleet, and writing one is a
-few array copies into a preallocated buffer. The 3D scene (``/scene``, ``foxglove.SceneUpdate``; ``/tf``,
-``foxglove.FrameTransform``) and ``/events`` are JSON with a JSON Schema, serialised with orjson. Log
-times are simulation times in nanoseconds, so the same scenario and seed give byte-identical files.
-Metadata: ``scenario``, ``software``, ``run`` (the final status, written when the log is finished).
+few array copies into a preallocated buffer. The 3D scene (``/scene`` and ``/scene/static``,
+``foxglove.SceneUpdate``; ``/tf``, ``foxglove.FrameTransforms``) and ``/events`` (``foxglove.Log``) are
+JSON with a JSON Schema, serialised with orjson (frames and time base: :mod:`quadfleet.runlog.foxglove`).
+Log times are the simulation times in nanoseconds from a fixed start (``time_base`` metadata), so the
+same scenario and seed give byte-identical files. Metadata: ``scenario``, ``software``, ``time_base``,
+``invocation`` (how the run was started, when the caller says), ``run`` (the final status, written when
+the log is finished).
 """
 
 from __future__ import annotations
@@ -44,13 +47,18 @@ def _camel(name: str) -> str:
     return "".join(part[:1].upper() + part[1:] for part in name.replace(".", "_").split("_") if part)
 
 
-def signals_layout(comp: Component) -> tuple[cdr.CdrLayout, str, str]:
-    """CDR layout, schema name and ``ros2msg`` text of a component's ``/signals`` message: ``t`` + every output."""
-    outputs = [v for v in comp.variables if v.causality == "output"]
+def signals_layout(
+    comp: Component, outputs: list[Variable] | None = None, kind: str = "Signals"
+) -> tuple[cdr.CdrLayout, str, str]:
+    """CDR layout, schema name and ``ros2msg`` text of a component's ``/signals`` (``kind`` "Signals") or
+    ``/detail`` ("Detail") message: ``t`` + the given outputs (``None``: every output)."""
+    every = [v for v in comp.variables if v.causality == "output"]
+    outputs = every if outputs is None else outputs
     lay = cdr.layout([("t", "float64", ())] + [(v.name, _log_dtype(v.dtype), v.shape) for v in outputs])
     comments = {"t": "[s] simulation time the values refer to"} | {v.name: _comment(v) for v in outputs}
-    head = f"# All outputs of component '{comp.name}' ({type(comp).__name__}), one message per logged step\n"
-    return lay, f"quadfleet/msg/{_camel(type(comp).__name__)}Signals", head + cdr.ros2msg_text(lay, comments)
+    what = "All outputs" if len(outputs) == len(every) else "The outputs the metrics read"
+    head = f"# {what} of component '{comp.name}' ({type(comp).__name__}), one message per logged step\n"
+    return lay, f"quadfleet/msg/{_camel(type(comp).__name__)}{kind}", head + cdr.ros2msg_text(lay, comments)
 
 
 def vehicle_layout(comp: Component, names: list[str]) -> tuple[cdr.CdrLayout, str, str]:
@@ -62,6 +70,18 @@ def vehicle_layout(comp: Component, names: list[str]) -> tuple[cdr.CdrLayout, st
     return lay, f"quadfleet/msg/{_camel(type(comp).__name__)}Vehicle", head + cdr.ros2msg_text(lay, comments)
 
 
+#: what ``/signals/<role>`` holds in a compact log (``log.content = "compact"``, the default): the outputs
+#: the metrics read at every logged step (``analysis.runseries``: positions, leader, thrust, torque,
+#: attitude error); every output of these roles goes to ``/detail/<role>`` at ``log.vehicle_every``.
+#: Other components (the fault models) log every output in ``/signals`` either way.
+COMPACT_SIGNALS: dict[str, tuple[str, ...]] = {
+    "plant": ("position",),
+    "leader": ("leader_position",),
+    "outer": ("thrust",),
+    "inner": ("torque", "attitude_error"),
+}
+LOG_CONTENTS = ("compact", "full")
+
 #: staged messages per topic before they go to the writer as one block (~1 s of a 1 ms run). Measured
 #: (30 s paper-sim1 runs, in-process, interleaved, best of 4): 256 rows 0.724 s, 512 0.668 s, 1024 0.593 s,
 #: 2048 0.641 s, 4096 0.689 s (fewer writer calls against tables that leave the CPU caches)
@@ -70,11 +90,10 @@ STAGE_ROWS = 1024
 WRITER_QUEUE = 64
 #: uncompressed size at which the writer closes a chunk
 CHUNK_BYTES = 1024 * 1024
-#: zstd level of the log's chunks. Measured on the chunks of a 20 s paper-sim1 log (93 MB, one idle core,
-#: best of 3): level 1 2.98:1 at 644 MB/s, -3 2.74:1 at 1388 MB/s, -5 2.58:1 at 1456 MB/s. -3: the log
-#: ~9 % larger, compressing it half the CPU (what a Monte Carlo study on busy cores pays). Readers need
-#: nothing: the level is not part of the format.
-ZSTD_LEVEL = -3
+#: zstd level of the log's chunks. Level 3 compresses a compact 75 s paper-sim1 log (121 MB of chunk data) to
+#: 31 MB at ~300 MB/s (level 1: 35 MB at ~600 MB/s; -3: 39 MB at ~1000 MB/s), about the CPU time the
+#: full-rate log took at -3. Readers need nothing: the level is not part of the format.
+ZSTD_LEVEL = 3
 #: the interpreter's switch interval while the writer thread runs (Python's default is 5 ms). The main
 #: thread returning from a kernel waits for the GIL until the writer thread yields it, up to this long.
 #: Measured (30 s paper-sim1 runs, in-process, interleaved, best/median of 7): 5 ms 0.530/0.630 s,
@@ -237,6 +256,7 @@ class RunLog:
         self._channels: dict[str, int] = {}
         self._signal_msgs: dict[str, _StagedTopic] = {}
         self._vehicle_msgs: dict[str, list[_StagedTopic]] = {}
+        self._detail_msgs: dict[str, _StagedTopic] = {}
         self._staged: list[_StagedTopic] = []
         self._full = False  # some staged topic is full: written at the end of the step
         self._ops: queue.Queue | None = None  # the writer thread's work (start_writer_thread)
@@ -279,16 +299,32 @@ class RunLog:
         self._seq += 1
 
     # --- registration -----------------------------------------------------------------------------
-    def add_component(self, comp: Component, vehicle_internals: list[str] | None = None) -> None:
-        """Register ``/signals/<name>`` and, for the named internals, ``/vehicles/<j>/<name>``.
+    def add_component(
+        self,
+        comp: Component,
+        vehicle_internals: list[str] | None = None,
+        signals: list[str] | tuple[str, ...] | None = None,
+        detail: bool = False,
+    ) -> None:
+        """Register ``/signals/<name>``, and ``/detail/<name>`` or ``/vehicles/<j>/<name>`` if asked.
 
-        The messages are packed from the component's output arrays themselves (live views: outputs are
-        written in place, by contract), so logging a step copies each value once.
+        ``signals``: the outputs ``/signals/<name>`` holds (``None``: every output; names the component does
+        not have are left out); ``detail``: also ``/detail/<name>``, every output (staged at the second
+        cadence, ``log.vehicle_every``); ``vehicle_internals``: ``/vehicles/<j>/<name>``, follower j's
+        slice of the named internals. The messages are packed from the component's output arrays
+        themselves (live views: outputs are written in place, by contract), so logging a step copies each
+        value once.
         """
-        lay, name, text = signals_layout(comp)
+        everything = [v for v in comp.variables if v.causality == "output"]
+        chosen = everything if signals is None else [v for v in everything if v.name in set(signals)]
+        lay, name, text = signals_layout(comp, chosen)
         ch = self._cdr_channel(f"/signals/{comp.name}", name, text)
-        outputs = {v.name: comp.outputs[v.name] for v in comp.variables if v.causality == "output"}
-        self._signal_msgs[comp.name] = self._stage_topic(ch, lay, outputs)
+        self._signal_msgs[comp.name] = self._stage_topic(ch, lay, {v.name: comp.outputs[v.name] for v in chosen})
+        if detail:
+            dlay, dname, dtext = signals_layout(comp, everything, "Detail")
+            dch = self._cdr_channel(f"/detail/{comp.name}", dname, dtext)
+            sources = {v.name: comp.outputs[v.name] for v in everything}
+            self._detail_msgs[comp.name] = self._stage_topic(dch, dlay, sources)
         if vehicle_internals:
             n = comp.outputs[vehicle_internals[0]].shape[0]
             vlay, vname, vtext = vehicle_layout(comp, vehicle_internals)
@@ -399,7 +435,11 @@ class RunLog:
             self._full = True
 
     def log_vehicles(self, comp: Component, t: float) -> None:
-        """Stage the ``/vehicles/<j>/<name>`` messages of time ``t`` (written by :meth:`end_step`)."""
+        """Stage the ``/detail/<name>`` and ``/vehicles/<j>/<name>`` messages of time ``t`` (the second
+        cadence; written by :meth:`end_step`)."""
+        detail = self._detail_msgs.get(comp.name)
+        if detail is not None and detail.stage_message(t):
+            self._full = True
         for topic in self._vehicle_msgs.get(comp.name, ()):
             if topic.stage_message(t):
                 self._full = True
@@ -414,25 +454,53 @@ class RunLog:
             self.write_staged()
 
     def staged_topics(self) -> list[tuple[str, str, _StagedTopic]]:
-        """(kind ``signals`` | ``vehicles``, component name, staged topic) of every per-step topic, in
-        registration order (the compiled loop stages into the same tables)."""
+        """(kind, component name, staged topic) of every per-step topic (the compiled loop stages into the
+        same tables). Kind ``signals``: staged every ``log.every`` points; ``detail`` and ``vehicles``:
+        every ``log.vehicle_every`` points."""
         out = [("signals", name, topic) for name, topic in self._signal_msgs.items()]
+        out += [("detail", name, topic) for name, topic in self._detail_msgs.items()]
         out += [("vehicles", name, topic) for name, topics in self._vehicle_msgs.items() for topic in topics]
         return out
 
     def event(self, t: float, kind: str, message: str) -> None:
-        data = orjson.dumps({"t": t, "kind": kind, "message": message})
+        """An ``/events`` message (``foxglove.Log``) of time ``t``: ``kind`` is started, finished, diverged, ..."""
+        data = foxglove.event_message(foxglove.stamp(t, self.time_base_ns), kind, message)
         if self._ops is None:
             self._write(self._event_ch, t, data)
         else:
             self._submit(lambda: self._write(self._event_ch, t, data))
 
+    # --- metadata and the time base -----------------------------------------------------------------
+    #: the log's time base (ns since 1970 UTC): a log time is this plus the simulation time in ns
+    time_base_ns = 0
+
+    def set_start_time(self, start_time: str) -> None:
+        """Put simulation time 0 at ``start_time`` (ISO 8601, :func:`foxglove.parse_start_time`) and record
+        it in the ``time_base`` metadata. Call before the first message."""
+        self.time_base_ns = foxglove.parse_start_time(start_time)
+        self.writer.time_offset = self.time_base_ns
+        self.writer.add_metadata(
+            "time_base",
+            {
+                "start_time": start_time,
+                "start_time_ns": str(self.time_base_ns),
+                "definition": "log time (ns) = start_time_ns + round(t * 1e9), t the simulation time in s",
+            },
+        )
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record (string values), e.g. the ``invocation`` (command line, overrides)."""
+        self.writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
     # --- Foxglove 3D scene ----------------------------------------------------------------------------
     def setup_scene(self, obstacles: list[dict], n_vehicles: int, trail_length: int, vehicle_radius: float) -> None:
-        """Register ``/scene`` and ``/tf`` for ``n_vehicles`` followers (templates built on the first update)."""
+        """Register ``/scene``, ``/scene/static`` and ``/tf`` for ``n_vehicles`` followers (templates built on
+        the first update, which also writes the obstacles to ``/scene/static``, once)."""
         self._scene_ch = self._channel("/scene", foxglove.SCENE_UPDATE_SCHEMA)
-        self._tf_ch = self._channel("/tf", foxglove.FRAME_TRANSFORM_SCHEMA)
+        self._static_ch = self._channel("/scene/static", foxglove.SCENE_UPDATE_SCHEMA)
+        self._tf_ch = self._channel("/tf", foxglove.FRAME_TRANSFORMS_SCHEMA)
         self._obstacles = obstacles
+        self._static_written = False
         # each follower's last positions, as their orjson bytes (serialised once, when they join the trail)
         self._trails: list[deque[bytes]] = [deque(maxlen=max(trail_length, 1)) for _ in range(n_vehicles)]
         self._trail_length = trail_length
@@ -447,17 +515,17 @@ class RunLog:
         leader: np.ndarray,
         links: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
-        """One scene update: obstacles with their radii, the leader, the quadrotors and their trails.
+        """One scene update: the leader, the quadrotors and their trails (``/scene``), their frames (``/tf``).
 
         ``links`` (optional, with a link-failure model): the active graph ``(adjacency * link_active,
         pinning * leader_link_active)``, (N, N) and (N,); its edges (and the leader links) are drawn as
-        one LINE_LIST entity ``links`` (docs/faults.md). Without it the scene is unchanged, byte for byte.
+        one LINE_LIST entity ``links`` (docs/faults.md).
 
         The messages are filled-in templates (:func:`foxglove.template`): the constant parts are serialised
-        once, each number once per call, and a trail point once when it joins the trail. The bytes are
-        those of ``orjson.dumps`` of every entity built from scratch with :func:`foxglove.entity` /
-        :func:`foxglove.sphere` / :func:`foxglove.xyz` (tests/test_scene_bytes.py keeps that construction as
-        the oracle).
+        once, each number once per call, and a trail point once when it joins the trail. Positions are
+        rounded to :data:`foxglove.SCENE_POSITION_DECIMALS` decimals, rotations to
+        :data:`foxglove.SCENE_ROTATION_DECIMALS`. The bytes are those of ``orjson.dumps`` of every entity
+        built from scratch (tests/test_scene_bytes.py keeps that construction as the oracle).
         """
         assert self._scene_ch is not None and self._tf_ch is not None
         if self._ops is not None:  # the writer thread builds it from copies of the states
@@ -468,42 +536,46 @@ class RunLog:
         self._scene_now(t, positions, quaternions, leader, links)
 
     def _scene_now(self, t: float, positions: np.ndarray, quaternions: np.ndarray, leader: np.ndarray, links) -> None:
-        head, quads, links_template = self._scene_parts()
+        leader_entity, quads, links_template = self._scene_parts()
         dumps = orjson.dumps
-        stamp = dumps(foxglove.stamp(t))
-        leader_at = dumps(foxglove.xyz(leader))
-        entities = [head % ((stamp,) * len(self._obstacles) + (stamp, leader_at))]
+        when = foxglove.stamp(t, self.time_base_ns)
+        if not self._static_written:
+            self._write(self._static_ch, t, foxglove.static_scene(self._obstacles, when))
+            self._static_written = True
+        stamp = dumps(when)
+        pos_digits, rot_digits = foxglove.SCENE_POSITION_DECIMALS, foxglove.SCENE_ROTATION_DECIMALS
+        lp = [round(float(v), pos_digits) for v in np.asarray(leader).reshape(-1)[:3].tolist()]
+        leader_at = dumps({"x": lp[0], "y": lp[1], "z": lp[2]})
+        entities = [leader_entity % (stamp, leader_at)]
+        transforms = [foxglove.ROOT_TRANSFORM_TEMPLATE % stamp]
         trail = self._trail_length > 1
-        # float64 rows tolist() to Python floats, so foxglove.xyz(p) is the point itself
-        point_is_centre = positions.dtype == np.float64
         centres = []
         for j, (p, q) in enumerate(zip(positions.tolist(), quaternions.tolist())):
+            p = [round(v, pos_digits) for v in p]
             point = dumps({"x": p[0], "y": p[1], "z": p[2]})
             self._trails[j].append(point)
-            centre = point if point_is_centre else dumps(foxglove.xyz(p))
-            centres.append(centre)
-            # p + [0, 0, -0.5] as numpy adds it (0.0 + -0.0 is 0.0)
-            label = dumps({"x": p[0] + 0.0, "y": p[1] + 0.0, "z": p[2] + -0.5})
+            centres.append(point)
+            label = dumps({"x": p[0], "y": p[1], "z": round(p[2] - 0.5, pos_digits)})  # 0.5 m above (NED z up is -)
             entity, tf = quads[j]
-            holes = (stamp, centre, b",".join(self._trails[j]), label) if trail else (stamp, centre, label)
+            holes = (stamp, point, b",".join(self._trails[j]), label) if trail else (stamp, point, label)
             entities.append(entity % holes)
-            # R(Q) maps world to body; the body-to-world rotation R(Q)^T is the Hamilton quaternion (q, eta).
-            rotation = dumps({"x": q[0], "y": q[1], "z": q[2], "w": q[3]})
-            self._write(self._tf_ch, t, tf % (stamp, point, rotation))
+            # R(Q) maps ned to body; the body-to-ned rotation R(Q)^T is the Hamilton quaternion (q, eta).
+            q = [round(v, rot_digits) for v in q]
+            transforms.append(tf % (stamp, point, dumps({"x": q[0], "y": q[1], "z": q[2], "w": q[3]})))
         if links is not None:
             entities.append(links_template % (stamp, foxglove.link_points(centres, leader_at, *links)))
+        self._write(self._tf_ch, t, foxglove.TRANSFORMS_TEMPLATE % b",".join(transforms))
         self._write(self._scene_ch, t, foxglove.SCENE_TEMPLATE % b",".join(entities))
 
     def _scene_parts(self) -> tuple[bytes, list[tuple[bytes, bytes]], bytes]:
-        """The scene's templates: obstacles and leader, each follower's entity and ``/tf``, the links.
+        """The scene's templates: the leader, each follower's entity and transform, the links.
 
-        Built on first use (the obstacles do not move; the followers' colours, labels and sizes are fixed).
+        Built on first use (the followers' colours, labels and sizes are fixed).
         """
         if self._scene_templates is None:
             trail = self._trail_length > 1
             quads = [foxglove.quad_templates(j, self._vehicle_diameter, trail) for j in range(len(self._trails))]
-            head = foxglove.obstacles_leader_template(self._obstacles)
-            self._scene_templates = (head, quads, foxglove.links_template())
+            self._scene_templates = (foxglove.leader_template(), quads, foxglove.links_template())
         return self._scene_templates
 
     # --- closing ------------------------------------------------------------------------------------

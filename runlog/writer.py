@@ -74,6 +74,9 @@ class FastMcapWriter:
         self._metadata_count = 0
         self._chunk_count = 0
         self._finished = False
+        #: added to every log and publish time given (ns): the log's time base (``RunLog.set_start_time``);
+        #: callers pass times from 0, the file holds them from the base
+        self.time_offset = 0
 
     def _write(self, data: bytes) -> None:
         self._out.write(data)
@@ -140,6 +143,8 @@ class FastMcapWriter:
         return self._buf[start:end]
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        log_time += self.time_offset
+        publish_time += self.time_offset
         self._chunk_index_of(channel_id, log_time, log_time).append((log_time, self._fill))
         out = self._reserve(31 + len(data))
         _MSG_HEAD.pack_into(out, 0, OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
@@ -170,6 +175,8 @@ class FastMcapWriter:
             self.add_message_block(channel_id, log_times[room:], payloads[room:], first_sequence + room, prefix)
             return
         times = np.asarray(log_times, dtype=np.int64)
+        if self.time_offset:
+            times = times + self.time_offset
         t_first, t_last = int(times[0]), int(times[-1])
         index = self._chunk_index_of(channel_id, t_first, t_last)  # before the records join the chunk
         offset0 = self._fill

@@ -17,6 +17,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 
 from quadfleet.cli.main import main
+from quadfleet.runlog import foxglove
 
 
 def run_cli(*args: str) -> tuple[int, str, str]:
@@ -37,6 +38,8 @@ def read_log(path: Path) -> tuple[dict, dict[str, int], list[dict]]:
         summary = reader.get_summary()
         schemas = {s.name for s in summary.schemas.values()}
     meta["_schemas"] = schemas
+    base = int(meta.get("time_base", {}).get("start_time_ns", 0))
+    events = [dict(zip(("t", "kind", "message"), foxglove.event_fields(e, base))) for e in events]
     return meta, counts, events
 
 
@@ -50,14 +53,17 @@ def test_short_run_writes_readable_log(tmp_path, method):
     assert meta["run"]["status"] == "completed"
     assert "method = " + json.dumps(method) in meta["scenario"]["toml"]
     assert meta["software"]["quadfleet"]
-    # every exchanged signal at every communication step (500 steps; the plant also at t = 0)
+    # the metrics' signals at every communication step (500 steps; the plant also at t = 0), every output
+    # every 10th
     assert counts["/signals/plant"] == 501
     assert counts["/signals/leader"] == 501
     assert counts["/signals/outer"] == 500
     assert counts["/signals/inner"] == 500
-    assert counts["/vehicles/1/outer"] == 50 and counts["/vehicles/6/inner"] == 50
-    assert counts["/scene"] == 11 and counts["/tf"] == 66
-    assert {"foxglove.SceneUpdate", "foxglove.FrameTransform"} <= meta["_schemas"]
+    assert counts["/detail/plant"] == 51 and counts["/detail/outer"] == 50 and counts["/detail/inner"] == 50
+    assert not any(topic.startswith("/vehicles/") for topic in counts)  # only in a full log
+    assert counts["/scene"] == 11 and counts["/tf"] == 11 and counts["/scene/static"] == 1
+    assert {"foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.Log"} <= meta["_schemas"]
+    assert meta["time_base"]["start_time"] == foxglove.DEFAULT_START_TIME
     assert [e["kind"] for e in events] == ["started", "finished"]
 
 

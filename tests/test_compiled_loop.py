@@ -14,6 +14,7 @@ from mcap.stream_reader import StreamReader
 from quadfleet.cosim import staging
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
+from quadfleet.runlog import foxglove
 from quadfleet.scenarios.loader import load_scenario
 
 pytest.importorskip("numba")
@@ -71,7 +72,15 @@ def test_paper_sim1_log_is_the_masters_bit_for_bit(tmp_path, monkeypatch, progre
     runs = _both(tmp_path, monkeypatch, ["duration=2.2"], progress=progress)
     _assert_same(runs)
     topics = {m[0] for m in runs[1][1][0]}
-    assert {"/signals/outer", "/signals/plant", "/vehicles/3/inner", "/scene", "/tf"} <= topics
+    assert {"/signals/outer", "/signals/plant", "/detail/inner", "/scene", "/tf"} <= topics
+
+
+def test_a_full_log_is_the_masters_bit_for_bit(tmp_path, monkeypatch):
+    """``log.content = "full"``: every output in ``/signals``, one follower's internals per ``/vehicles`` topic."""
+    runs = _both(tmp_path, monkeypatch, ["duration=1.2", "log.content=full"], progress=False)
+    _assert_same(runs)
+    topics = {m[0] for m in runs[1][1][0]}
+    assert {"/signals/outer", "/vehicles/3/inner"} <= topics and not any(t.startswith("/detail/") for t in topics)
 
 
 @pytest.mark.parametrize("scenario", ["paper-sim1-ftc", "paper-sim1-ccfc"])
@@ -92,8 +101,9 @@ def test_a_full_table_and_a_scene_update_in_the_same_step(tmp_path, monkeypatch)
     runs = _both(tmp_path, monkeypatch, ["duration=1.1", "log.scene_rate=32.25"], progress=False)
     _assert_same(runs)
     msgs = runs[1][1][0]
-    k = next(i for i, m in enumerate(msgs) if m[0] == "/scene" and m[1] == 1_023_000_000)
-    assert any(m[0] == "/signals/plant" and m[1] == 1_023_000_000 for m in msgs[:k])  # the block came first
+    at = foxglove.parse_start_time(foxglove.DEFAULT_START_TIME) + 1_023_000_000  # log times on the time base
+    k = next(i for i, m in enumerate(msgs) if m[0] == "/scene" and m[1] == at)
+    assert any(m[0] == "/signals/plant" and m[1] == at for m in msgs[:k])  # the block came first
 
 
 def test_a_collision_stops_both_at_the_same_step(tmp_path, monkeypatch):

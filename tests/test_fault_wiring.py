@@ -47,7 +47,9 @@ def _run(tmp_path, name, overrides):
 
 
 def test_measurement_noise_and_saturation_in_the_log(tmp_path):
-    out = _run(tmp_path, "f", ["faults.sensing.position_noise=0.02", "faults.actuation.thrust_max=20.0"])
+    out = _run(
+        tmp_path, "f", ["faults.sensing.position_noise=0.02", "faults.actuation.thrust_max=20.0", "log.content=full"]
+    )
     log = read_log(
         out,
         {

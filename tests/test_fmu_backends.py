@@ -120,7 +120,7 @@ def logs(tmp_path_factory):
 def test_fmus_run_the_kernels_bit_for_bit_like_native(logs):
     """Extracted into quadfleet's persistent cache, the FMUs run their bundled kernels: the native log, exactly."""
     pytest.importorskip("numba")
-    for topic in ("/signals/plant", "/signals/leader", "/signals/outer", "/signals/inner", "/vehicles/2/outer"):
+    for topic in ("/signals/plant", "/signals/leader", "/signals/outer", "/signals/inner", "/detail/outer"):
         assert compare_topic(logs["kernels"], logs["fmu3_kernels"], topic).max_abs == 0.0, topic
     assert compare_topic(logs["kernels"], logs["fmu3"], "/signals/plant").max_abs > 0.0  # numpy FMUs: rounding
 
@@ -143,7 +143,7 @@ def test_all_fmu_run_writes_the_native_log(logs, backend):
     assert plant.messages == 501  # t = 0, 0.001, ..., 0.5
     assert plant.max_abs <= 1e-9
     assert plant.max_abs == 0.0  # in fact bit-identical (the same code on the same doubles)
-    for topic in ("/signals/leader", "/signals/outer", "/signals/inner", "/vehicles/3/outer", "/vehicles/6/inner"):
+    for topic in ("/signals/leader", "/signals/outer", "/signals/inner", "/detail/outer", "/detail/inner"):
         assert compare_topic(native, fmu, topic).max_abs == 0.0, topic
     p = signal_messages(fmu, "/signals/plant")
     assert p[-1]["t"] == pytest.approx(0.5)
@@ -192,4 +192,4 @@ def test_failed_fmu_step_stops_the_run_with_a_clear_message(tmp_path, backend, s
     )
     assert expected in res.output
     events = signal_messages(out, "/events")
-    assert events[-1]["kind"] == "component_error" and "exceeds the filter time constant" in events[-1]["message"]
+    assert events[-1]["name"] == "component_error" and "exceeds the filter time constant" in events[-1]["message"]

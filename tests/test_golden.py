@@ -418,24 +418,40 @@ def _reference_vehicle_messages(comp, names: list[str], t: float) -> list[bytes]
     return [_cdr_payload(t, [comp.outputs[name][j] for name in names]) for j in range(comp.outputs[names[0]].shape[0])]
 
 
-def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quaternions, leader) -> list[bytes]:
-    """``/tf`` and ``/scene`` payloads of one scene update, every entity built from scratch."""
-    entities, tfs = [], []
-    for k, ob in enumerate(log._obstacles, start=1):
-        c = ob["center"]
-        spheres = [
-            foxglove.sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
-            foxglove.sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
-            foxglove.sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
-        ]
-        entities.append(foxglove.entity(t, f"obstacle{k}", spheres=spheres))
-    entities.append(foxglove.entity(t, "leader", spheres=[foxglove.sphere(leader, 0.4, (1.0, 1.0, 1.0, 0.9))]))
+def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quaternions, leader, first) -> list[bytes]:
+    """``/scene/static`` (the first update only), ``/tf`` and ``/scene`` payloads of one scene update, every
+    entity built from scratch (positions rounded to 0.1 mm, rotations to 1e-6, in the ``ned`` frame)."""
+    out, entities = [], []
+    if first:
+        static = []
+        for k, ob in enumerate(log._obstacles, start=1):
+            c = ob["center"]
+            spheres = [
+                foxglove.sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
+                foxglove.sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
+                foxglove.sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
+            ]
+            static.append(foxglove.entity(t, f"obstacle{k}", spheres=spheres))
+        out.append(orjson.dumps({"deletions": [], "entities": static}))
+    r4 = lambda p: [round(float(v), 4) for v in p]  # noqa: E731
+    lead = r4(leader)
+    entities.append(foxglove.entity(t, "leader", spheres=[foxglove.sphere(lead, 0.4, (1.0, 1.0, 1.0, 0.9))]))
+    tfs = [
+        {
+            "timestamp": foxglove.stamp(t),
+            "parent_frame_id": "world",
+            "child_frame_id": "ned",
+            "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
+            "rotation": foxglove.NED_IN_WORLD,
+        }
+    ]
     for j in range(len(positions)):
         r, g, b = foxglove.PALETTE[j % len(foxglove.PALETTE)]
-        trails[j] = (trails[j] + [foxglove.xyz(positions[j])])[-log._trail_length :]
+        p = r4(positions[j])
+        trails[j] = (trails[j] + [foxglove.xyz(p)])[-log._trail_length :]
         text = {
             "pose": {
-                "position": foxglove.xyz(positions[j] + np.array([0, 0, -0.5])),
+                "position": {"x": p[0], "y": p[1], "z": round(p[2] - 0.5, 4)},
                 "orientation": foxglove.IDENTITY_POSE["orientation"],
             },
             "billboard": True,
@@ -454,18 +470,19 @@ def _reference_scene_messages(log, trails: list[list[dict]], t, positions, quate
             "colors": [],
             "indices": [],
         }
-        sphere = foxglove.sphere(positions[j], log._vehicle_diameter, (r, g, b, 1.0))
+        sphere = foxglove.sphere(p, log._vehicle_diameter, (r, g, b, 1.0))
         entities.append(foxglove.entity(t, f"quad{j + 1}", spheres=[sphere], texts=[text], lines=[line]))
-        q = quaternions[j]
-        tf = {
-            "timestamp": foxglove.stamp(t),
-            "parent_frame_id": "world",
-            "child_frame_id": f"quad{j + 1}",
-            "translation": foxglove.xyz(positions[j]),
-            "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
-        }
-        tfs.append(orjson.dumps(tf))
-    return tfs + [orjson.dumps({"deletions": [], "entities": entities})]
+        q = [round(float(v), 6) for v in quaternions[j]]
+        tfs.append(
+            {
+                "timestamp": foxglove.stamp(t),
+                "parent_frame_id": "ned",
+                "child_frame_id": f"quad{j + 1}",
+                "translation": foxglove.xyz(p),
+                "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
+            }
+        )
+    return out + [orjson.dumps({"transforms": tfs}), orjson.dumps({"deletions": [], "entities": entities})]
 
 
 def test_log_messages_equal_plainly_built_messages(tmp_path) -> None:
@@ -496,7 +513,7 @@ def test_log_messages_equal_plainly_built_messages(tmp_path) -> None:
         written.clear()
         log.log_scene(t, p, plant["quaternion"], leader["leader_position"])
         assert written == _reference_scene_messages(
-            log, trails, t, p, plant["quaternion"], leader["leader_position"]
+            log, trails, t, p, plant["quaternion"], leader["leader_position"], k == 0
         ), k
         for name in ("outer", "inner"):
             blocks.clear()

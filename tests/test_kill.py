@@ -23,6 +23,7 @@ import pytest
 from click.testing import CliRunner
 
 from quadfleet.cli.main import main
+from quadfleet.runlog import foxglove
 from quadfleet.runlog.recorder import STAGE_ROWS
 
 pytestmark = pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX SIGKILL")
@@ -30,6 +31,9 @@ pytestmark = pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs PO
 MAGIC = b"\x89MCAP0\r\n"
 OP_CHUNK = 0x06
 STEP = 0.001  # paper-sim1 communication step (s)
+
+
+BASE_NS = foxglove.parse_start_time(foxglove.DEFAULT_START_TIME)  # the default log.start_time
 
 
 def complete_chunks(path: Path) -> list[tuple[float, int]]:
@@ -45,7 +49,7 @@ def complete_chunks(path: Path) -> list[tuple[float, int]]:
             break
         if op == OP_CHUNK:
             _, t_end = struct.unpack_from("<QQ", data, pos + 9)
-            out.append((t_end * 1e-9, end))
+            out.append(((t_end - BASE_NS) * 1e-9, end))  # simulation time
         pos = end
     return out
 

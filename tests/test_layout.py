@@ -264,6 +264,6 @@ def test_paper_sim1_logs_agree_between_layouts(layout_logs):
     assert plant.messages == 1001
     assert plant.max_abs <= 1e-12
     assert compare_topic(fleet, per_vehicle, "/signals/leader").max_abs == 0.0
-    assert compare_topic(fleet, per_vehicle, "/vehicles/1/outer").max_abs <= 1e-9  # internals (m/s, m/s2)
-    outer = compare_topic(fleet, per_vehicle, "/signals/outer")
+    assert compare_topic(fleet, per_vehicle, "/detail/outer").max_abs <= 1e-9  # internals (m/s, m/s2)
+    outer = compare_topic(fleet, per_vehicle, "/detail/outer")
     assert outer.per_field["thrust_vector"] <= 1e-10  # N; commands of ~10 N, relative 1e-11

@@ -22,6 +22,7 @@ from quadfleet.components.ftc import OuterFtc
 from quadfleet.components.links import LinkNetwork
 from quadfleet.components.outer_aftntsc import OuterAftntsc
 from quadfleet.components.outer_common import ring_adjacency
+from quadfleet.runlog import foxglove
 from quadfleet.runlog.reader import read_log
 
 
@@ -315,7 +316,7 @@ def test_cli_run_with_random_link_failures_is_deterministic_and_logs_the_links(t
         scenes = [m for _s, _c, m in make_reader(f).iter_messages(topics=["/scene"])]
     lb = read_log(tmp_path / "r0.mcap", {"/signals/links": ["leader_link_active"]}).series["/signals/links"]
     for m in scenes:
-        k = int(round(m.log_time / 1e6))  # ms = step index
+        k = int(round((m.log_time - foxglove.parse_start_time(foxglove.DEFAULT_START_TIME)) / 1e6))  # ms = step
         (ent,) = [e for e in json.loads(m.data)["entities"] if e["id"] == "links"]
         expected = np.count_nonzero(np.triu(RING * la[k], 1)) + np.count_nonzero(PIN * lb["leader_link_active"][k])
         assert len(ent["lines"][0]["points"]) == 2 * expected

@@ -12,6 +12,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from quadfleet.analysis.runseries import align
+from quadfleet.runlog import foxglove
 from quadfleet.runlog.reader import LogFormatError, read_log
 from quadfleet.runlog.scanner import index_spans
 
@@ -61,7 +62,7 @@ def test_round_trip_through_the_real_writer(tmp_path):
     assert np.array_equal(outer["thrust"], ref["thrust"]) and np.array_equal(outer["branch"], ref["branch"])
     assert "n_gain" not in outer  # only what was asked for is decoded
     assert np.array_equal(log.series["/signals/leader"]["leader_position"], ref["leader"])
-    assert [e["kind"] for e in log.messages["/events"]] == ["started", "finished"]
+    assert [foxglove.event_fields(e)[1] for e in log.messages["/events"]] == ["started", "finished"]
     assert log.scenario["name"] == "reader-test" and log.run["status"] == "completed"
     assert set(log.topics) >= {"/signals/plant", "/signals/outer", "/signals/leader", "/events"}
     with pytest.raises(LogFormatError, match="/signals/inner"):

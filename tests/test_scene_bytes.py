@@ -1,4 +1,5 @@
-"""The templated ``/scene`` and ``/tf`` messages of ``RunLog.log_scene`` are the bytes of building them plainly.
+"""The templated ``/scene``, ``/scene/static`` and ``/tf`` messages of ``RunLog.log_scene`` are the bytes of
+building them plainly.
 
 ``OracleLog`` keeps the plain construction the templates replaced (every entity a fresh dict, the whole
 message through ``orjson.dumps``; its helpers copied here, so a change of the module's helpers cannot
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections import deque
 
 import numpy as np
@@ -38,18 +40,25 @@ PALETTE = [
 ]
 
 
+BASE_NS = 0  # the time base of the logs written here (set per test)
+
+
 def _stamp(t: float) -> dict:
-    ns = int(round(t * 1e9))
+    ns = BASE_NS + int(round(t * 1e9))
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def _entity(t: float, eid: str, frame: str = "world", **prims: list) -> dict:
+def _round(p, digits: int = 4) -> list:
+    return [round(v, digits) for v in p]
+
+
+def _entity(t: float, eid: str, frame: str = "ned", **prims: list) -> dict:
     ent = {
         "timestamp": _stamp(t),
         "frame_id": frame,
         "id": eid,
         "lifetime": ZERO_TIME,
-        "frame_locked": frame != "world",
+        "frame_locked": True,
         "metadata": [],
         "arrows": [],
         "cubes": [],
@@ -77,8 +86,8 @@ def _sphere(center, diameter: float, rgba) -> dict:
     }
 
 
-def _links_entity(t: float, pos: list, leader: np.ndarray, active: np.ndarray, leader_active: np.ndarray) -> dict:
-    xyz = lambda p: {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+def _links_entity(t: float, pos: list, leader: list, active: np.ndarray, leader_active: np.ndarray) -> dict:
+    xyz = lambda p: {"x": p[0], "y": p[1], "z": p[2]}
     up = (np.asarray(active) > 0.0) | (np.asarray(active).T > 0.0)
     points = []
     for i, j in zip(*np.nonzero(np.triu(up, 1))):
@@ -103,35 +112,57 @@ class OracleLog(RunLog):
 
     def setup_scene(self, obstacles: list[dict], n_vehicles: int, trail_length: int, vehicle_radius: float) -> None:
         self._scene_ch = self._channel("/scene", foxglove.SCENE_UPDATE_SCHEMA)
-        self._tf_ch = self._channel("/tf", foxglove.FRAME_TRANSFORM_SCHEMA)
+        self._static_ch = self._channel("/scene/static", foxglove.SCENE_UPDATE_SCHEMA)
+        self._tf_ch = self._channel("/tf", foxglove.FRAME_TRANSFORMS_SCHEMA)
         self._obstacles = obstacles
+        self._first = True
         self._trails = [deque(maxlen=max(trail_length, 1)) for _ in range(n_vehicles)]
         self._trail_length = trail_length
         self._vehicle_diameter = max(2 * vehicle_radius, 0.3)
 
     def log_scene(self, t, positions, quaternions, leader, links=None) -> None:
-        entities = []
-        for k, ob in enumerate(self._obstacles, start=1):
-            c = ob["center"]
-            spheres = [
-                _sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
-                _sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
-                _sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
-            ]
-            entities.append(_entity(t, f"obstacle{k}", spheres=spheres))
-        entities.append(_entity(t, "leader", spheres=[_sphere(leader, 0.4, (1.0, 1.0, 1.0, 0.9))]))
-        pos = positions.tolist()
-        quat = quaternions.tolist()
+        if self._first:  # the obstacles, once
+            static = []
+            for k, ob in enumerate(self._obstacles, start=1):
+                c = ob["center"]
+                spheres = [
+                    _sphere(c, 2 * ob["body_radius"], (0.35, 0.35, 0.35, 1.0)),
+                    _sphere(c, 2 * ob["inner_radius"], (0.9, 0.2, 0.1, 0.25)),
+                    _sphere(c, 2 * ob["outer_radius"], (1.0, 0.8, 0.1, 0.10)),
+                ]
+                static.append(_entity(t, f"obstacle{k}", spheres=spheres))
+            self._write(self._static_ch, t, orjson.dumps({"deletions": [], "entities": static}))
+            self._first = False
+        lead = _round([float(v) for v in np.asarray(leader).reshape(-1)[:3].tolist()])
+        entities = [_entity(t, "leader", spheres=[_sphere(lead, 0.4, (1.0, 1.0, 1.0, 0.9))])]
+        half = math.sqrt(0.5)
+        transforms = [
+            {
+                "timestamp": _stamp(t),
+                "parent_frame_id": "world",
+                "child_frame_id": "ned",
+                "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "rotation": {"x": half, "y": half, "z": 0.0, "w": 0.0},
+            }
+        ]
+        pos = [_round(p) for p in positions.tolist()]
+        quat = [_round(q, 6) for q in quaternions.tolist()]
         for j, (p, q) in enumerate(zip(pos, quat)):
             r, g, b = PALETTE[j % len(PALETTE)]
             xyz = {"x": p[0], "y": p[1], "z": p[2]}
             self._trails[j].append(xyz)
             prims: dict[str, list] = {
-                "spheres": [_sphere(p, self._vehicle_diameter, (r, g, b, 1.0))],
+                "spheres": [
+                    {
+                        "pose": {"position": xyz, "orientation": IDENTITY_POSE["orientation"]},
+                        "size": {"x": self._vehicle_diameter, "y": self._vehicle_diameter, "z": self._vehicle_diameter},
+                        "color": {"r": r, "g": g, "b": b, "a": 1.0},
+                    }
+                ],
                 "texts": [
                     {
                         "pose": {
-                            "position": {"x": p[0] + 0.0, "y": p[1] + 0.0, "z": p[2] + -0.5},
+                            "position": {"x": p[0], "y": p[1], "z": round(p[2] - 0.5, 4)},
                             "orientation": IDENTITY_POSE["orientation"],
                         },
                         "billboard": True,
@@ -156,18 +187,22 @@ class OracleLog(RunLog):
                     }
                 ]
             entities.append(_entity(t, f"quad{j + 1}", **prims))
-            tf = {
-                "timestamp": _stamp(t),
-                "parent_frame_id": "world",
-                "child_frame_id": f"quad{j + 1}",
-                "translation": xyz,
-                "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
-            }
-            self._write(self._tf_ch, t, orjson.dumps(tf))
+            transforms.append(
+                {
+                    "timestamp": _stamp(t),
+                    "parent_frame_id": "ned",
+                    "child_frame_id": f"quad{j + 1}",
+                    "translation": xyz,
+                    "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
+                }
+            )
         if links is not None:
-            entities.append(_links_entity(t, pos, leader, *links))
+            entities.append(_links_entity(t, pos, lead, *links))
+        self._write(self._tf_ch, t, orjson.dumps({"transforms": transforms}))
         self._write(self._scene_ch, t, orjson.dumps({"deletions": [], "entities": entities}))
 
+
+START_TIME = foxglove.DEFAULT_START_TIME
 
 # --- the comparison -------------------------------------------------------------------------------------------
 OBSTACLES = [
@@ -185,6 +220,8 @@ def _write_both(tmp_path, obstacles, n, trail_length, radius, calls) -> tuple[by
     for cls in (OracleLog, RunLog):
         path = tmp_path / f"{cls.__name__}.mcap"
         log = cls(path, "", {})
+        if BASE_NS:
+            log.set_start_time(START_TIME)
         log.setup_scene(obstacles, n, trail_length, radius)
         if cls is RunLog:
             log._write = lambda ch, t, data, write=log._write: (payloads[-1].append(data), write(ch, t, data))
@@ -233,7 +270,9 @@ def test_scene_bytes_equal_plain_construction(tmp_path, n: int, trail_length: in
     assert got == ref
     scene = json.loads(payloads[-1][-1])
     quads = [e for e in scene["entities"] if e["id"].startswith("quad")]
-    assert len(quads) == n and len(payloads[-1]) == n + 1  # n /tf, then /scene
+    assert len(quads) == n and len(payloads[-1]) == 2  # /tf, then /scene
+    assert len(payloads[0]) == 3  # the first call also writes /scene/static
+    assert len(json.loads(payloads[-1][0])["transforms"]) == n + 1  # world -> ned, ned -> quad<j>
     lines = quads[0]["lines"]
     assert (len(lines[0]["points"]) == min(count, trail_length)) if trail_length > 1 else lines == []
 
@@ -252,8 +291,8 @@ def test_scene_bytes_with_link_graph(tmp_path) -> None:
 
 
 def test_scene_bytes_non_finite_and_negative_zero(tmp_path) -> None:
-    """NaN and infinities are written as ``null`` (orjson's behaviour, kept); -0.0 stays ``-0.0``, and the
-    label's ``+ 0.0`` / ``+ -0.5`` (as numpy adds the offset) are applied as before."""
+    """NaN and infinities are written as ``null`` (orjson's behaviour, kept); -0.0 stays ``-0.0``; the label
+    sits 0.5 m above (z - 0.5 in NED)."""
     calls = _calls(6, 5, seed=1, links=True)
     specials = [math.nan, math.inf, -math.inf, -0.0]
     for k, (t, p, q, lead, links) in enumerate(calls):
@@ -272,7 +311,7 @@ def test_scene_bytes_non_finite_and_negative_zero(tmp_path) -> None:
 
 @pytest.mark.parametrize("dtype", [np.float32, np.int64, np.float16])
 def test_scene_bytes_other_position_dtypes(tmp_path, dtype) -> None:
-    """Positions not float64: the trail and ``/tf`` keep ``tolist()``'s values, the spheres ``float()`` of them."""
+    """Positions not float64: ``tolist()``'s values, rounded as float64 ones."""
     ref, got, _ = _write_both(tmp_path, OBSTACLES, 6, 3, 0.2, _calls(6, 4, seed=2, dtype=dtype, links=True))
     assert got == ref
 
@@ -286,6 +325,15 @@ def test_scene_bytes_unusual_parameters(tmp_path) -> None:
     for obs, radius in ((obstacles, 1), ([], 0.2), (obstacles, 0.1)):
         ref, got, _ = _write_both(tmp_path, obs, 6, 3, radius, _calls(6, 3, seed=4))
         assert got == ref
+
+
+def test_scene_bytes_on_a_time_base(tmp_path, monkeypatch) -> None:
+    """With ``set_start_time`` every stamp and log time is on the time base (2024-01-01 by default)."""
+    monkeypatch.setattr(sys.modules[__name__], "BASE_NS", foxglove.parse_start_time(START_TIME))
+    ref, got, payloads = _write_both(tmp_path, OBSTACLES, 3, 3, 0.2, _calls(3, 4, seed=6, links=True))
+    assert got == ref
+    assert json.loads(payloads[0][0])["entities"][0]["timestamp"] == {"sec": 1704067200, "nsec": 0}
+    assert json.loads(payloads[1][1])["entities"][0]["timestamp"] == {"sec": 1704067200, "nsec": 50_000_000}
 
 
 def test_scene_bytes_large_and_odd_times(tmp_path) -> None:
