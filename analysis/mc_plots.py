@@ -1,11 +1,11 @@
-"""PNG figures of a Monte Carlo study folder (``quadfleet plot --montecarlo DIR``), as the paper's Figs. 10–16.
+"""Figures of a Monte Carlo study folder (``quadfleet plot --montecarlo DIR``), as the paper's Figs. 10–16.
 
 Per method of the study, one figure per error component with one panel per follower and every run of
 the study overlaid: the formation errors ξ_j = p_j − p0 − D_j per axis (Figs. 10–12, over the
 convergence window) and the error quaternion Q̃_j = (q̃1, q̃2, q̃3, η̃) (Figs. 13–16, over the first
-seconds, where the attitude converges). Besides them: the convergence times of every run per method
-(Table 1 as a picture: each run a dot, mean ± standard deviation, failures counted) and max_j ‖ξ_j‖ of
-every run per method on a log scale with δ.
+seconds, where the attitude converges). Besides them: the distributions of the convergence times per
+method (Table 1 as a picture: a box over every run, mean ± σ, the paper's Table 1 values beside them,
+failures counted) and max_j ‖ξ_j‖ of every run, the methods overlaid, on a log scale with δ.
 
 Everything is read from the study folder: ``summary.json`` (the runs, their outcomes and T_c) and the run
 logs in ``runs/`` (through ``runseries.load_run``, as ``quadfleet plot`` does). Runs that failed are
@@ -24,7 +24,19 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from quadfleet.analysis.metrics import global_error
-from quadfleet.analysis.plots import _colors, _figure, _positive, envelope, save
+from quadfleet.analysis.plots import (
+    VIOLATION,
+    _colors,
+    _figure,
+    _legend_outside,
+    _method_colors,
+    _positive,
+    _suptitle,
+    check_format,
+    envelope,
+    save,
+    style,
+)
 from quadfleet.analysis.runseries import RunSeries, load_run
 from quadfleet.runlog.reader import LogFormatError
 
@@ -134,54 +146,82 @@ class ComponentOverlays:
         return out
 
 
+#: the paper's Table 1 (Simulation II): mean and variance of T_c per method (docs/reproduction.md); CCFC has none
+PAPER_TABLE1: dict[str, tuple[float, float]] = {"aftntsc": (4.73, 0.008), "ftc": (5.59, 0.776)}
+
+
 def fig_convergence_times(summary: dict[str, Any]) -> Figure:
-    """T_c and T_q of every run per method (dots), mean ± standard deviation, failures counted."""
-    fig, axes = _figure(1, 2, height=4.0, width=11.0)
+    """The distributions of T_c and T_q per method: a box (quartiles, whiskers to the extremes) over every
+    run's value (dots), the mean ± population σ as Table 1 gives it, the paper's Table 1 value beside it
+    (T_c), and the runs without a value counted under each method."""
+    from matplotlib.lines import Line2D
+
+    fig, axes = _figure(1, 2, height=2.9)
     axes = np.asarray(axes).reshape(-1)
     methods = list(summary["methods"])
     runs = summary["runs"]
+    colors = _method_colors(len(methods))
     for ax, key, what in (
         (axes[0], "convergence_time_s", "formation T_c"),
         (axes[1], "attitude_convergence_time_s", "attitude T_q"),
     ):
+        labels = []
         for k, m in enumerate(methods):
-            ok = [r for r in runs if r["method"] == m and r.get("outcome") != "failed"]
-            vals = np.array([r[key] for r in ok if r.get(key) is not None], dtype=float)
-            missing = len([r for r in runs if r["method"] == m]) - len(vals)
+            mine = [r for r in runs if r["method"] == m]
+            vals = np.array([r[key] for r in mine if r.get(key) is not None], dtype=float)
+            missing = len(mine) - len(vals)
+            labels.append(f"{m}\n{len(vals)}/{len(mine)} settled")
             if len(vals):
-                jitter = (np.arange(len(vals)) % 7 - 3) * 0.03
-                ax.plot(k + jitter, vals, "o", ms=4, alpha=0.7, color=_colors(len(methods))[k])
+                ax.boxplot(vals, positions=[k], widths=0.45, whis=(0, 100), showfliers=False, patch_artist=True,
+                           boxprops={"facecolor": colors[k], "alpha": 0.25, "lw": 0.8},
+                           medianprops={"color": colors[k], "lw": 1.2})  # fmt: skip
+                jitter = (np.arange(len(vals)) % 9 - 4) * 0.025
+                ax.plot(k + jitter, vals, "o", ms=2.5, color=colors[k], alpha=0.8)
                 mean, std = float(vals.mean()), float(vals.std())  # population σ (ddof = 0), as Table 1
-                ax.errorbar(k + 0.25, mean, yerr=std, fmt="s", color="k", ms=5, capsize=4)
-                ax.annotate(f"{mean:.3f} s\nσ² {std**2:.3g}", (k + 0.3, mean), fontsize=8, va="center")
-            if missing:
-                ax.annotate(
-                    f"{missing} without a value", (k, 0.02), xycoords=("data", "axes fraction"), ha="center", fontsize=8
-                )
-        ax.set_xticks(range(len(methods)), methods)
-        ax.set_xlim(-0.5, len(methods) - 0.3)
+                ax.errorbar(k + 0.32, mean, yerr=std, fmt="s", color="k", ms=3.5, capsize=3, lw=0.9)
+                ax.annotate(f"{mean:.3f} s\nσ² {std**2:.2g} s²", (k + 0.38, mean), fontsize=7, va="center")
+            paper = PAPER_TABLE1.get(m) if key == "convergence_time_s" else None
+            if paper is not None:
+                p_mean, p_var = paper
+                ax.errorbar(k - 0.32, p_mean, yerr=math.sqrt(p_var), fmt="D", color=VIOLATION, ms=3.5, capsize=3,
+                            lw=0.9, mfc="white")  # fmt: skip
+                ax.annotate(f"paper\n{p_mean:g} s\nσ² {p_var:g}", (k - 0.38, p_mean), fontsize=7, va="center",
+                            ha="right", color=VIOLATION)  # fmt: skip
+            if missing and not len(vals):
+                ax.annotate("no run settled", (k, 0.5), xycoords=("data", "axes fraction"), ha="center", fontsize=7)
+        ax.set_xticks(range(len(methods)), labels)
+        ax.set_xlim(-0.9, len(methods) - 0.1)
         ax.set_ylabel(f"{what} (s)")
-        ax.grid(alpha=0.3)
+        ax.grid(True, axis="y")
     st = summary["study"]
-    axes[0].set_title(f"δ = {st['threshold_m']:g} m, window {st['window_s']:g} s", fontsize=9, loc="left")
-    axes[1].set_title(f"threshold {st['attitude_threshold']:g}", fontsize=9, loc="left")
-    fig.suptitle(f"Monte Carlo convergence times: {st['scenario']}, {st['runs_per_method']} runs per method")
+    axes[0].set_title(f"δ = {st['threshold_m']:g} m, window {st['window_s']:g} s", loc="left")
+    axes[1].set_title(f"threshold {st['attitude_threshold']:g}", loc="left")
+    handles = [
+        Line2D([], [], marker="s", color="k", ls="", ms=3.5, label="this study: mean ± σ"),
+        Line2D([], [], marker="D", color=VIOLATION, mfc="white", ls="", ms=3.5, label="paper Table 1: mean ± σ"),
+        Line2D([], [], marker="o", color="0.4", ls="", ms=2.5, label="one run"),
+    ]
+    fig.legend(handles=handles, loc="outside right upper")
+    _suptitle(fig, f"Monte Carlo convergence times: {st['scenario']}, {st['runs_per_method']} runs per method")
     return fig
 
 
 def fig_global_errors(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], threshold: float) -> Figure:
-    """max_j ‖ξ_j‖ of every run, one panel per method, log scale, with δ."""
-    fig, axes = _figure(len(curves), height=2.6, sharex=True, sharey=True)
-    for ax, (m, lines) in zip(axes, curves.items()):
-        for t, e in lines:
-            ax.semilogy(t, _positive(e), lw=0.8, alpha=0.6, color="tab:blue")
-        ax.axhline(threshold, color="tab:red", ls="--", lw=1.0, label=f"δ = {threshold:g} m")
-        ax.set_ylabel(r"$\mathrm{max}_j \|\xi_j\|$ (m)")
-        ax.set_title(f"{m}: {len(lines)} runs", fontsize=9, loc="left")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle("Monte Carlo formation error of every run")
+    """max_j ‖ξ_j‖ of every run, the methods overlaid (a colour each), log scale, with δ."""
+    fig, axes = _figure(1, height=2.8)
+    ax = axes[0]
+    colors = _method_colors(len(curves))
+    for c, (m, lines) in zip(colors, curves.items()):
+        for k, (t, e) in enumerate(lines):
+            ax.semilogy(
+                t, _positive(e), lw=0.6, alpha=0.5, color=c, label=f"{m} ({len(lines)} runs)" if k == 0 else "_"
+            )
+    ax.axhline(threshold, color=VIOLATION, ls="--", lw=0.9, label=f"δ = {threshold:g} m")
+    ax.set_ylabel(r"$\mathrm{max}_j \|\xi_j\|$ (m)")
+    ax.set_xlabel("t (s)")
+    ax.grid(True, which="both")
+    _legend_outside(fig, [ax])
+    _suptitle(fig, "Monte Carlo formation error of every run, methods overlaid")
     return fig
 
 
@@ -190,16 +230,23 @@ def plot_montecarlo(
     outdir: str | Path | None = None,
     warn: Callable[[str], None] | None = None,
     attitude_zoom: float = DEFAULT_ATTITUDE_ZOOM,
+    fmt: str = "png",
+    dpi: int | None = None,
 ) -> list[Path]:
-    """Write the study's figures (``mc_*.png``) into ``outdir`` (default ``DIR/figures``); returns the paths."""
-    study_dir = Path(study_dir)
+    """Write the study's figures (``mc_*.<fmt>``) into ``outdir`` (default ``DIR/figures``); returns the paths."""
+    fmt = check_format(fmt)
+    with style():
+        return _plot_montecarlo(Path(study_dir), outdir, warn, attitude_zoom, fmt, dpi)
+
+
+def _plot_montecarlo(study_dir, outdir, warn, attitude_zoom, fmt, dpi) -> list[Path]:
     summary = load_summary(study_dir)
     outdir = Path(outdir) if outdir is not None else study_dir / "figures"
     outdir.mkdir(parents=True, exist_ok=True)
     say = warn or (lambda _msg: None)
     st = summary["study"]
     window = float(st["window_s"])
-    written = [save(fig_convergence_times(summary), outdir / "mc_convergence_times.png")]
+    written = [save(fig_convergence_times(summary), outdir / f"mc_convergence_times.{fmt}", dpi)]
     curves: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for m in summary["methods"]:
         overlays: ComponentOverlays | None = None
@@ -230,9 +277,10 @@ def plot_montecarlo(
             )
         if overlays is not None:
             for key, fig in overlays.finish():
-                written.append(save(fig, outdir / f"mc_{m}_{key}.png"))
+                written.append(save(fig, outdir / f"mc_{m}_{key}.{fmt}", dpi))
     if curves:
-        written.append(save(fig_global_errors(curves, float(st["threshold_m"])), outdir / "mc_global_errors.png"))
+        fig = fig_global_errors(curves, float(st["threshold_m"]))
+        written.append(save(fig, outdir / f"mc_global_errors.{fmt}", dpi))
     else:
         say(f"{study_dir}: no run logs (a --no-logs study?): only the convergence-time figure was drawn")
     return written

@@ -1,4 +1,4 @@
-"""``quadfleet plot LOG.mcap [LOG2.mcap ...] [-o DIR]``: the paper's figures from run logs, as PNG files.
+"""``quadfleet plot LOG.mcap [LOG2.mcap ...] [-o DIR]``: the paper's figures from run logs (PNG, PDF or SVG).
 
 Only click is imported at module level (``quadfleet --help`` stays fast); matplotlib and numpy are
 imported when the command runs.
@@ -19,7 +19,18 @@ import click
     "outdir",
     type=click.Path(file_okay=False),
     default=None,
-    help="Folder for the PNG files (created if needed; default: figures, or DIR/figures with --montecarlo).",
+    help="Folder for the figures (created if needed; default: figures, or DIR/figures with --montecarlo).",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["png", "pdf", "svg"], case_sensitive=False),
+    default="png",
+    show_default=True,
+    help="File format: PNG (raster) or PDF/SVG (vector, for a paper).",
+)
+@click.option(
+    "--dpi", type=click.IntRange(min=30, max=2400), default=200, show_default=True, help="Resolution of PNG files."
 )
 @click.option(
     "--montecarlo",
@@ -28,13 +39,14 @@ import click
     default=None,
     help="A 'quadfleet montecarlo' folder: Figs. 10-16 (every run overlaid) and the convergence times.",
 )
-def plot(logs: tuple[str, ...], outdir: str | None, mc_dir: str | None) -> None:
-    """PNG figures of run logs, as in the paper's figures 4-9, and a comparison of several logs.
+def plot(logs: tuple[str, ...], outdir: str | None, mc_dir: str | None, fmt: str, dpi: int) -> None:
+    """Figures of run logs, as in the paper's figures 4-9, and method overlays of several logs.
 
-    Per LOG: positions against the references, 3-D trajectories with the obstacles, inter-quadrotor
-    and obstacle distances, formation and quaternion errors, adaptive gains and sliding variables
-    (when logged). With --montecarlo DIR, the Monte Carlo figures of a study folder. Prints the paths
-    written."""
+    Per LOG: positions against the references, top and side views, 3-D trajectories, every obstacle
+    encounter to scale, separations (minimum envelope and closest pairs), formation and attitude errors
+    with T_c and T_q, control inputs (thrust, torque), adaptive gains and sliding variables. With several
+    LOGs, the methods overlaid. With --montecarlo DIR, the Monte Carlo figures of a study folder (the
+    convergence-time distributions against the paper's Table 1). Prints the paths written."""
     from quadfleet.analysis.plots import plot_logs
     from quadfleet.runlog.reader import LogFormatError
 
@@ -42,11 +54,11 @@ def plot(logs: tuple[str, ...], outdir: str | None, mc_dir: str | None) -> None:
         raise click.UsageError("give LOG files or --montecarlo DIR")
     warn = lambda w: click.echo(f"warning: {w}", err=True)
     try:
-        paths = plot_logs(list(logs), outdir or "figures", warn=warn) if logs else []
+        paths = plot_logs(list(logs), outdir or "figures", warn=warn, fmt=fmt, dpi=dpi) if logs else []
         if mc_dir is not None:
             from quadfleet.analysis.mc_plots import plot_montecarlo
 
-            paths += plot_montecarlo(mc_dir, outdir, warn=warn)
+            paths += plot_montecarlo(mc_dir, outdir, warn=warn, fmt=fmt, dpi=dpi)
     except LogFormatError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)

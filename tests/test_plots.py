@@ -1,4 +1,4 @@
-"""`quadfleet plot`: non-empty PNG files for one log and a method comparison; envelope reduction."""
+"""`quadfleet plot`: non-empty PNG, PDF and SVG files for one log and a method comparison; envelope reduction."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 from click.testing import CliRunner
 from helpers.synthetic import Topic, demo_formation_log, write_log
 
-from quadfleet.analysis.plots import COMPARISON_FIGURES, RUN_FIGURES, envelope, run_labels
+from quadfleet.analysis.plots import COMPARISON_FIGURES, PLOT_FIELDS, RUN_FIGURES, envelope, run_labels, save, style
+from quadfleet.analysis.report import analyze_run
 from quadfleet.analysis.runseries import load_run
 from quadfleet.cli.main import main
 
@@ -51,6 +52,36 @@ def test_plot_one_log_writes_every_figure(logs, tmp_path):
     _pngs(paths)
 
 
+@pytest.mark.parametrize(("fmt", "magic"), [("pdf", b"%PDF"), ("svg", b"<?xml")])
+def test_vector_figures_are_the_same_bytes_for_the_same_log(logs, tmp_path, fmt, magic):
+    """PDF and SVG files without a creation date or random ids: the same log gives the same file."""
+    demo, _ = logs
+    run = load_run(demo, PLOT_FIELDS)
+    rep = analyze_run(run)
+    data = []
+    for k in range(2):
+        with style():
+            path = save(RUN_FIGURES["separations"](run, rep), tmp_path / f"f{k}.{fmt}")
+        data.append(path.read_bytes())
+    assert data[0].startswith(magic) and data[0] == data[1]
+
+
+def test_plot_format_and_dpi_options(logs, tmp_path):
+    """--format names every file; --dpi sets a PNG's pixel size."""
+    demo, _ = logs
+    res = CliRunner().invoke(main, ["plot", str(demo), "--format", "svg", "-o", str(tmp_path / "svg")])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in (tmp_path / "svg").iterdir()) == sorted(f"demo_{n}.svg" for n in RUN_FIGURES)
+    run = load_run(demo, PLOT_FIELDS)
+    rep = analyze_run(run)
+    widths = {}
+    for dpi in (100, 200):
+        with style():
+            path = save(RUN_FIGURES["positions"](run, rep), tmp_path / f"p{dpi}.png", dpi)
+        widths[dpi] = int.from_bytes(path.read_bytes()[16:20], "big")  # the IHDR width
+    assert widths[200] == pytest.approx(2 * widths[100], rel=0.02)
+
+
 def test_plot_comparison_of_two_methods(logs, tmp_path):
     demo, bare = logs
     res = CliRunner().invoke(main, ["plot", str(demo), str(bare), "-o", str(tmp_path)])
@@ -59,7 +90,8 @@ def test_plot_comparison_of_two_methods(logs, tmp_path):
     assert {f"comparison_{name}.png" for name in COMPARISON_FIGURES} <= names
     # the bare log has no controller topics and no obstacles: those figures are left out
     assert "bare_positions.png" in names and "bare_formation_errors.png" in names
-    assert not {"bare_adaptive_gains.png", "bare_attitude_errors.png", "bare_obstacle_distances.png"} & names
+    assert not {"bare_adaptive_gains.png", "bare_attitude_errors.png", "bare_encounters.png"} & names
+    assert "bare_controls.png" not in names
     _pngs(tmp_path / n for n in names)
     runs = [load_run(demo), load_run(bare), load_run(bare)]
     assert run_labels(runs) == ["aftntsc", "ftc (bare)", "ftc (bare)"]
