@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import sys
-from pathlib import Path
 
 import click
 
@@ -43,7 +42,7 @@ SLOW_START_HINT = (
     "--output",
     type=click.Path(dir_okay=False),
     default=None,
-    help="MCAP log to write (default: <scenario name>.mcap).",
+    help="MCAP log to write (default: <scenario>.mcap, <scenario>-<method>.mcap with another method).",
 )
 @click.option(
     "--set",
@@ -52,35 +51,54 @@ SLOW_START_HINT = (
     metavar="KEY=VALUE",
     help="Override a scenario value, e.g. --set outer.k1=0.1 --set method=ftc (repeatable).",
 )
+@click.option("--overwrite", is_flag=True, help="Replace the log if the file exists (else: an error, exit 2).")
+@click.option("--json", "as_json", is_flag=True, help="Print the run's metrics as one JSON object (as analyze --json).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def run(scenario: str | None, output: str | None, overrides: tuple[str, ...], quiet: bool) -> None:
-    """Run SCENARIO (a built-in name or a TOML file; default paper-sim1) and write an MCAP log."""
+def run(
+    scenario: str | None, output: str | None, overrides: tuple[str, ...], overwrite: bool, as_json: bool, quiet: bool
+) -> None:
+    """Run SCENARIO (a built-in name or a TOML file; default paper-sim1), write an MCAP log and print the
+    key metrics (convergence times, separations, residual, peaks; `quadfleet analyze LOG` prints them all).
+
+    An existing log is never replaced silently: the run stops with exit code 2 unless --overwrite is given.
+    """
+    import shlex
+
+    from quadfleet import api
     from quadfleet.cli.progress import ProgressBar
-    from quadfleet.cosim.runner import run_scenario
     from quadfleet.errors import ConnectionError_, ScenarioError
-    from quadfleet.scenarios.loader import DEFAULT_SCENARIO, load_scenario
 
     bar = None
+    command = shlex.join(["quadfleet", "run", *([scenario] if scenario else []), *(f"--set={o}" for o in overrides)])
+    invocation = {"interface": "cli", "command": command, "scenario": scenario or "paper-sim1",
+                  "overrides": shlex.join(overrides)}  # fmt: skip
     try:
-        sc = load_scenario(scenario, overrides)
-        out = output or f"{sc.get('name') or (scenario or DEFAULT_SCENARIO)}.mcap"
-        if scenario and Path(scenario).is_file() and Path(out).resolve() == Path(scenario).resolve():
-            raise ScenarioError("--output", out, "is the scenario file itself")
+        sc, out = api.prepare(scenario, overrides, output, overwrite)  # bad input: before the progress bar
         bar = None if quiet else ProgressBar(f"{sc.get('name', 'run')} [{sc['method']}]", float(sc["duration"]),
                                              slow_start_hint=SLOW_START_HINT)  # fmt: skip
-        result = run_scenario(sc, out, progress=None if bar is None else bar.update)
+        result = api.run(
+            scenario,
+            overrides,
+            output=out,
+            overwrite=True,
+            progress=None if bar is None else bar.update,
+            invocation=invocation,
+        )
     except (ScenarioError, ConnectionError_) as exc:
         _fail_input(exc)
         return
     finally:
         if bar is not None:
             bar.close()
-    from quadfleet.analysis.report import end_summary  # the wording `quadfleet analyze` uses too
+    for w in result.metrics.get("warnings", []):
+        click.echo(f"warning: {w}", err=True)
+    if as_json:
+        import json
 
-    click.echo(
-        f"{end_summary(result.status, result.t_end, result.failed_at)}; {result.steps} steps in "
-        f"{result.wall_time:.2f} s wall (real-time factor {result.real_time_factor:.1f}); log: {result.log_path}"
-    )
+        out = dict(result.metrics, wall_time_s=result.wall_time, steps=result.steps, exit_code=result.exit_code)
+        click.echo(json.dumps(out, indent=2, allow_nan=False, ensure_ascii=False))
+    else:
+        click.echo(result.summary(), nl=False)
     if result.exit_code != 0:
         click.echo(f"stopped: {result.reason}", err=True)
     sys.exit(result.exit_code)
