@@ -103,13 +103,13 @@ def test_an_earlier_log_is_replaced_and_a_symlink_written_through(tmp_path):
     old.write_bytes(earlier)
     os.link(old, keep)  # a second name of the earlier file: truncating it in place would empty this too
     for out in (fresh, old):
-        assert run_cli("run", "--quiet", "--set", "duration=0.05", "-o", str(out))[0] == 0
+        assert run_cli("run", "--quiet", "--overwrite", "--set", "duration=0.05", "-o", str(out))[0] == 0
     assert old.read_bytes() == fresh.read_bytes()
     assert keep.read_bytes() == earlier
     target, link = tmp_path / "target.mcap", tmp_path / "link.mcap"
     target.write_bytes(b"x")
     link.symlink_to(target)
-    assert run_cli("run", "--quiet", "--set", "duration=0.05", "-o", str(link))[0] == 0
+    assert run_cli("run", "--quiet", "--overwrite", "--set", "duration=0.05", "-o", str(link))[0] == 0
     assert link.is_symlink() and target.read_bytes() == fresh.read_bytes()
 
 
@@ -164,7 +164,10 @@ def test_divergence_inside_a_step_is_worded_the_same_by_run_and_analyze(tmp_path
         "run", "--quiet", "--set", "duration=2", "--set", "timing.step=0.02", "-o", str(out)
     )  # fmt: skip
     assert code == 1
-    pattern = r"diverged in the step from (\d+\.\d{3}) s \(failing at t = (\d+\.\d{3}) s\), \1 s completed; (\d+) steps"
+    pattern = (
+        r"diverged in the step from (\d+\.\d{3}) s \(failing at t = (\d+\.\d{3}) s\), \1 s of 2 s completed; "
+        r"(\d+) steps"
+    )
     m = re.match(pattern, stdout)
     assert m, stdout
     done, failing, steps = float(m.group(1)), float(m.group(2)), int(m.group(3))
@@ -199,7 +202,7 @@ def test_crash_into_obstacle_stops(tmp_path):
     # found in the last completed state: the summary names one time, the one of the reason
     t_end = float(meta["run"]["t_end"])
     assert float(meta["run"]["failed_at"]) == t_end
-    assert stdout.startswith(f"diverged at t = {t_end:.3f} s; ")
+    assert stdout.startswith(f"diverged at t = {t_end:.3f} s of 0.2 s; ")
     assert f"stopped: run diverged at t = {t_end:.6f} s: follower " in stderr
 
 
