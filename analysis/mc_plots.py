@@ -170,7 +170,7 @@ def fig_convergence_times(summary: dict[str, Any]) -> Figure:
             mine = [r for r in runs if r["method"] == m]
             vals = np.array([r[key] for r in mine if r.get(key) is not None], dtype=float)
             missing = len(mine) - len(vals)
-            labels.append(f"{m}\n{len(vals)}/{len(mine)} settled")
+            labels.append(f"{m}\n{len(vals)}/{len(mine)}")
             if len(vals):
                 ax.boxplot(vals, positions=[k], widths=0.45, whis=(0, 100), showfliers=False, patch_artist=True,
                            boxprops={"facecolor": colors[k], "alpha": 0.25, "lw": 0.8},
@@ -188,8 +188,10 @@ def fig_convergence_times(summary: dict[str, Any]) -> Figure:
                 ax.annotate(f"paper\n{p_mean:g} s\nσ² {p_var:g}", (k - 0.38, p_mean), fontsize=7, va="center",
                             ha="right", color=VIOLATION)  # fmt: skip
             if missing and not len(vals):
-                ax.annotate("no run settled", (k, 0.5), xycoords=("data", "axes fraction"), ha="center", fontsize=7)
+                ax.annotate("none settled", (k, 0.5), xycoords=("data", "axes fraction"), ha="center", va="center",
+                            fontsize=7, rotation=90)  # fmt: skip
         ax.set_xticks(range(len(methods)), labels)
+        ax.set_xlabel("method (runs settled / runs)")
         ax.set_xlim(-0.9, len(methods) - 0.1)
         ax.set_ylabel(f"{what} (s)")
         ax.grid(True, axis="y")
