@@ -333,6 +333,7 @@ def test_the_unmutated_base_runs():
             main, ["run", str(path), "--set", "duration=0.01", "-q", "-o", str(out)], catch_exceptions=False
         )
         assert res.exit_code == 0 and out.is_file()
+        out.unlink()  # run never replaces a log without --overwrite
         check_outcome(path, out)
 
 
