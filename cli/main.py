@@ -45,7 +45,7 @@ SLOW_START_HINT = (
     "--output",
     metavar="FILE",
     default=None,
-    help="MCAP log to write (default: <scenario name>.mcap).",
+    help="MCAP log to write (default: <scenario>.mcap, <scenario>-<method>.mcap with another method).",
 )
 @click.option(
     "--set",
@@ -54,6 +54,8 @@ SLOW_START_HINT = (
     metavar="KEY=VALUE",
     help="Override a scenario value, e.g. --set outer.k1=0.1 --set method=ftc (repeatable).",
 )
+@click.option("--overwrite", is_flag=True, help="Replace the log if the file exists (else: an error, exit 2).")
+@click.option("--json", "as_json", is_flag=True, help="Print the run's metrics as one JSON object (as analyze --json).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @click.option(
     "--max-steps",
@@ -62,36 +64,62 @@ SLOW_START_HINT = (
     show_default=True,
     help="Refuse a run of more communication steps than this (duration / timing.step); 0: no limit.",
 )
-def run(scenario: str | None, output: str | None, overrides: tuple[str, ...], quiet: bool, max_steps: int) -> None:
-    """Run SCENARIO (a built-in name or a TOML file; default paper-sim1) and write an MCAP log.
+def run(
+    scenario: str | None,
+    output: str | None,
+    overrides: tuple[str, ...],
+    overwrite: bool,
+    as_json: bool,
+    quiet: bool,
+    max_steps: int,
+) -> None:
+    """Run SCENARIO (a built-in name or a TOML file; default paper-sim1), write an MCAP log and print the
+    key metrics (convergence times, separations, residual, peaks; `quadfleet analyze LOG` prints them all).
 
+    An existing log is never replaced silently: the run stops with exit code 2 unless --overwrite is given.
     The log is written beside its destination (<output>.<pid>.partial) and moved into place when the
     run ends, so an earlier file survives every failure before that; a run killed with SIGKILL leaves
-    the partial file, which `quadfleet analyze` reads."""
+    the partial file, which `quadfleet analyze` reads.
+    """
+    import shlex
+
+    from quadfleet import api
     from quadfleet.cli.progress import ProgressBar
-    from quadfleet.cosim.runner import run_scenario
     from quadfleet.errors import ConnectionError_, OutputError, ScenarioError
-    from quadfleet.scenarios.loader import DEFAULT_SCENARIO, load_scenario, protected_files
 
     bar = None
+    command = shlex.join(["quadfleet", "run", *([scenario] if scenario else []), *(f"--set={o}" for o in overrides)])
+    invocation = {"interface": "cli", "command": command, "scenario": scenario or "paper-sim1",
+                  "overrides": shlex.join(overrides)}  # fmt: skip
     try:
-        sc = load_scenario(scenario, overrides, max_steps=max_steps or None)
-        out = output or f"{sc.get('name') or (scenario or DEFAULT_SCENARIO)}.mcap"
+        limit = max_steps or None
+        sc, out = api.prepare(scenario, overrides, output, overwrite, max_steps=limit)  # before the progress bar
         bar = None if quiet else ProgressBar(f"{sc.get('name', 'run')} [{sc['method']}]", float(sc["duration"]),
                                              slow_start_hint=SLOW_START_HINT)  # fmt: skip
-        result = run_scenario(sc, out, progress=None if bar is None else bar.update, protect=protected_files(scenario))
+        result = api.run(
+            scenario,
+            overrides,
+            output=out,
+            overwrite=True,
+            progress=None if bar is None else bar.update,
+            invocation=invocation,
+            max_steps=limit,
+        )
     except (ScenarioError, ConnectionError_, OutputError) as exc:
         _fail_input(exc)
         return
     finally:
         if bar is not None:
             bar.close()
-    from quadfleet.analysis.report import end_summary  # the wording `quadfleet analyze` uses too
+    for w in result.metrics.get("warnings", []):
+        click.echo(f"warning: {w}", err=True)
+    if as_json:
+        import json
 
-    click.echo(
-        f"{end_summary(result.status, result.t_end, result.failed_at)}; {result.steps} steps in "
-        f"{result.wall_time:.2f} s wall (real-time factor {result.real_time_factor:.1f}); log: {result.log_path}"
-    )
+        out = dict(result.metrics, wall_time_s=result.wall_time, steps=result.steps, exit_code=result.exit_code)
+        click.echo(json.dumps(out, indent=2, allow_nan=False, ensure_ascii=False))
+    else:
+        click.echo(result.summary(), nl=False)
     if result.exit_code != 0:
         click.echo(f"stopped: {result.reason}", err=True)
     sys.exit(result.exit_code)

@@ -15,10 +15,11 @@ the loop at the next step (``handle_signals``); before that they act as the call
 
 from __future__ import annotations
 
+import functools
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +35,8 @@ from quadfleet.cosim.output import check_output_path as _check_output_path
 from quadfleet.cosim.recording import movement_watch, scene_capture, staging_plan, write_tables
 from quadfleet.cosim.safety import SafetyMonitor
 from quadfleet.errors import ComponentError, DivergenceError, Interrupted, OutputError, ScenarioError
-from quadfleet.runlog.recorder import RunLog
+from quadfleet.runlog import foxglove
+from quadfleet.runlog.recorder import COMPACT_SIGNALS, RunLog
 from quadfleet.scenarios.loader import dumps
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -60,21 +62,45 @@ class RunResult:
         return self.t_end / self.wall_time if self.wall_time > 0 else float("inf")
 
 
+#: the libraries whose versions every log records (``software`` metadata), by distribution name
+LIBRARIES = ("numpy", "scipy", "numba", "mcap", "zstandard", "lz4", "orjson", "zlib-ng", "fmpy", "pythonfmu",
+             "pythonfmu3", "matplotlib", "click")  # fmt: skip
+
+
+@functools.lru_cache(maxsize=1)
 def software_versions() -> dict[str, str]:
+    """quadfleet's version, every library's (without importing them: start-up), Python's, the step path
+    and, when quadfleet runs from a git work tree, its commit (``git_commit``, ``git_dirty``)."""
     import importlib.metadata
 
-    import mcap
-    import orjson
+    out = {"quadfleet": quadfleet.__version__}
+    for name in LIBRARIES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    out["python"] = sys.version.split()[0]
+    out["native_step_path"] = kernel.step_path()
+    out.update(git_revision())
+    return out
 
-    return {
-        "quadfleet": quadfleet.__version__,
-        "numpy": np.__version__,
-        "scipy": importlib.metadata.version("scipy"),  # without importing scipy (start-up)
-        "mcap": getattr(mcap, "__version__", "unknown"),
-        "orjson": orjson.__version__,
-        "python": sys.version.split()[0],
-        "native_step_path": kernel.step_path(),
-    }
+
+def git_revision() -> dict[str, str]:
+    """``git_commit`` and ``git_dirty`` of the work tree quadfleet's own files are tracked in (an editable
+    install from a clone), or nothing (an installed wheel, no git, a file git does not track)."""
+    import subprocess
+
+    here = Path(quadfleet.__file__).resolve()
+    try:
+        run = lambda *args: subprocess.run(  # noqa: E731
+            ["git", "-C", str(here.parent), *args], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        run("ls-files", "--error-unmatch", here.name)  # fails unless this very file is tracked
+        commit = run("rev-parse", "HEAD")
+        dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"git_commit": commit, "git_dirty": "true" if dirty else "false"}
 
 
 def check_output_path(path: Path, protect=()) -> Path:
@@ -119,14 +145,16 @@ def run_scenario(
     handle_signals: bool = True,
     background_log: bool = True,
     protect=(),
+    invocation: Mapping[str, str] | None = None,
 ) -> RunResult:
     """Run a validated scenario and write its MCAP log to ``output``.
 
     ``background_log``: when the loop runs compiled (it releases the GIL), compress and write the log's
     chunks on a second thread (a free core makes the run faster; a Monte Carlo worker, whose siblings
     use the other cores, passes False). ``protect``: files ``output`` must not be (the scenario and the
-    files it extends). Raises OutputError (bad destination, or the log cannot be created) and
-    ScenarioError before anything is written.
+    files it extends). ``invocation``: how the run was started (command line, scenario source,
+    overrides), stored as the log's ``invocation`` metadata. Raises OutputError (bad destination, or the
+    log cannot be created) and ScenarioError before anything is written.
     """
     out = check_output_path(Path(output), protect)
     system = build_system(sc)
@@ -135,7 +163,8 @@ def run_scenario(
     scenario_toml = dumps(resolved_scenario(sc, system))
     comps = system.components
     h = system.step
-    every = {"signals": int(sc["log"]["every"]), "vehicles": int(sc["log"]["vehicle_every"])}
+    vehicle_every = int(sc["log"]["vehicle_every"])
+    every = {"signals": int(sc["log"]["every"]), "detail": vehicle_every, "vehicles": vehicle_every}
     scene_every = max(1, int(round(1.0 / (float(sc["log"]["scene_rate"]) * h))))
     monitor = SafetyMonitor(sc)
     plant = comps["plant"]
@@ -158,16 +187,27 @@ def run_scenario(
     quiet = np.errstate(over="ignore", invalid="ignore", divide="ignore")
     quiet.__enter__()
     try:
+        log.set_start_time(str(sc["log"].get("start_time", foxglove.DEFAULT_START_TIME)))
+        if invocation:
+            log.add_metadata("invocation", dict(invocation))
         # in the per-vehicle layout the fleet views are logged under the role names; their per-vehicle
         # sources would only repeat the same numbers
         hidden = {src.name for c in comps.values() for src in getattr(c, "sources", ())}
+        content = str(sc["log"].get("content", "compact"))
         for name in (n for n in system.order if n not in hidden):
-            role_internals = internals(comps[name], name) if name in ("outer", "inner") else None
-            log.add_component(comps[name], role_internals or None)
+            if content == "full":  # every output at every logged step, one follower's internals per topic
+                role_internals = internals(comps[name], name) if name in ("outer", "inner") else None
+                log.add_component(comps[name], role_internals or None)
+            elif name in COMPACT_SIGNALS:  # the metrics' outputs at every step, every output less often
+                log.add_component(comps[name], signals=COMPACT_SIGNALS[name], detail=True)
+            else:
+                log.add_component(comps[name])
         n = len(sc["fleet"]["initial_position"])
         log.setup_scene(sc["obstacles"], n, int(sc["log"]["trail_length"]), float(sc["safety"]["vehicle_radius"]))
         log.event(0.0, "started", f"scenario '{sc.get('name', '')}', method {sc['method']}, {n_steps} steps of {h} s")
         master.initialize(0.0)
+        # the plant's and leader's rows of t0 (/signals and /detail) are staged here, after the
+        # initialisation; the controllers' first rows come with their first step
         recording = staging_plan(log, comps, master.rates, every)
         if master.loop.stage_initial(recording, 0.0):
             recording = write_tables(log, recording)

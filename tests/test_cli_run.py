@@ -17,6 +17,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 
 from quadfleet.cli.main import main
+from quadfleet.runlog import foxglove
 
 
 def run_cli(*args: str) -> tuple[int, str, str]:
@@ -37,6 +38,8 @@ def read_log(path: Path) -> tuple[dict, dict[str, int], list[dict]]:
         summary = reader.get_summary()
         schemas = {s.name for s in summary.schemas.values()}
     meta["_schemas"] = schemas
+    base = int(meta.get("time_base", {}).get("start_time_ns", 0))
+    events = [dict(zip(("t", "kind", "message"), foxglove.event_fields(e, base))) for e in events]
     return meta, counts, events
 
 
@@ -50,14 +53,17 @@ def test_short_run_writes_readable_log(tmp_path, method):
     assert meta["run"]["status"] == "completed"
     assert "method = " + json.dumps(method) in meta["scenario"]["toml"]
     assert meta["software"]["quadfleet"]
-    # every exchanged signal at every communication step (500 steps; the plant also at t = 0)
+    # the metrics' signals at every communication step (500 steps; the plant also at t = 0), every output
+    # every 10th
     assert counts["/signals/plant"] == 501
     assert counts["/signals/leader"] == 501
     assert counts["/signals/outer"] == 500
     assert counts["/signals/inner"] == 500
-    assert counts["/vehicles/1/outer"] == 50 and counts["/vehicles/6/inner"] == 50
-    assert counts["/scene"] == 11 and counts["/tf"] == 66
-    assert {"foxglove.SceneUpdate", "foxglove.FrameTransform"} <= meta["_schemas"]
+    assert counts["/detail/plant"] == 51 and counts["/detail/outer"] == 50 and counts["/detail/inner"] == 50
+    assert not any(topic.startswith("/vehicles/") for topic in counts)  # only in a full log
+    assert counts["/scene"] == 11 and counts["/tf"] == 11 and counts["/scene/static"] == 1
+    assert {"foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.Log"} <= meta["_schemas"]
+    assert meta["time_base"]["start_time"] == foxglove.DEFAULT_START_TIME
     assert [e["kind"] for e in events] == ["started", "finished"]
 
 
@@ -98,13 +104,13 @@ def test_an_earlier_log_is_replaced_and_a_symlink_written_through(tmp_path):
     old.write_bytes(earlier)
     os.link(old, keep)  # a second name of the earlier file: truncating it in place would empty this too
     for out in (fresh, old):
-        assert run_cli("run", "--quiet", "--set", "duration=0.05", "-o", str(out))[0] == 0
+        assert run_cli("run", "--quiet", "--overwrite", "--set", "duration=0.05", "-o", str(out))[0] == 0
     assert old.read_bytes() == fresh.read_bytes()
     assert keep.read_bytes() == earlier
     target, link = tmp_path / "target.mcap", tmp_path / "link.mcap"
     target.write_bytes(b"x")
     link.symlink_to(target)
-    assert run_cli("run", "--quiet", "--set", "duration=0.05", "-o", str(link))[0] == 0
+    assert run_cli("run", "--quiet", "--overwrite", "--set", "duration=0.05", "-o", str(link))[0] == 0
     assert link.is_symlink() and target.read_bytes() == fresh.read_bytes()
 
 
@@ -159,7 +165,10 @@ def test_divergence_inside_a_step_is_worded_the_same_by_run_and_analyze(tmp_path
         "run", "--quiet", "--set", "duration=2", "--set", "timing.step=0.02", "-o", str(out)
     )  # fmt: skip
     assert code == 1
-    pattern = r"diverged in the step from (\d+\.\d{3}) s \(failing at t = (\d+\.\d{3}) s\), \1 s completed; (\d+) steps"
+    pattern = (
+        r"diverged in the step from (\d+\.\d{3}) s \(failing at t = (\d+\.\d{3}) s\), \1 s of 2 s completed; "
+        r"(\d+) steps"
+    )
     m = re.match(pattern, stdout)
     assert m, stdout
     done, failing, steps = float(m.group(1)), float(m.group(2)), int(m.group(3))
@@ -194,7 +203,7 @@ def test_crash_into_obstacle_stops(tmp_path):
     # found in the last completed state: the summary names one time, the one of the reason
     t_end = float(meta["run"]["t_end"])
     assert float(meta["run"]["failed_at"]) == t_end
-    assert stdout.startswith(f"diverged at t = {t_end:.3f} s; ")
+    assert stdout.startswith(f"diverged at t = {t_end:.3f} s of 0.2 s; ")
     assert f"stopped: run diverged at t = {t_end:.6f} s: follower " in stderr
 
 
