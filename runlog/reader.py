@@ -505,15 +505,26 @@ def stream_log(
     (``consumer(t_ns, {field: array})``, blocks in file order) instead of keeping the series.
 
     ``on_scan(result)`` is called with the scanner's live :class:`ScanResult` before the pass (a
-    consumer may read the metadata met so far). The returned :class:`LogData` has no ``series``; its
-    ``counts`` give the messages each streamed topic had. Raises :class:`NotStreamable` if a streamed
-    topic is not CDR, and :class:`LogFormatError` as :func:`read_log` does.
+    consumer may read the metadata met so far). The consumers get simulation times, as the series of
+    :func:`read_log` hold them: the time base (``time_base`` metadata, written before the data) is
+    subtracted. The returned :class:`LogData` has no ``series``; its ``counts`` give the messages each
+    streamed topic had. Raises :class:`NotStreamable` if a streamed topic is not CDR or the time base
+    comes after the data, and :class:`LogFormatError` as :func:`read_log` does.
     """
     path = _input_file(path)
     sinks: dict[str, _CdrStream] = {}
     collectors: dict[str, _MessageCollector] = {}
     collect = set(collect)
     schema_warnings: list[str] = []
+    based: list[int] = []  # the time base the first streamed block met (the metadata read before it)
+
+    def simulation_times(consumer):
+        def take(t_ns: np.ndarray, values: dict[str, np.ndarray]) -> None:
+            if not based:
+                based.append(time_base_ns(scanner.result.metadata))
+            consumer(t_ns - based[0] if based[0] else t_ns, values)
+
+        return take
 
     def select(ch: ChannelInfo):
         if ch.topic in streams and ch.topic not in sinks:
@@ -525,7 +536,7 @@ def stream_log(
                 schema_warnings.append(f"topic '{ch.topic}': schema not readable ({exc}); skipped")
                 return None
             names, consumer = streams[ch.topic]
-            sinks[ch.topic] = _CdrStream(ch.topic, names, lay, consumer)
+            sinks[ch.topic] = _CdrStream(ch.topic, names, lay, simulation_times(consumer))
             return sinks[ch.topic]
         if ch.message_encoding == "json" and ch.topic in collect and ch.topic not in collectors:
             collectors[ch.topic] = _MessageCollector(ch.topic)
@@ -541,6 +552,8 @@ def stream_log(
         raise LogFormatError(str(exc)) from None
     except OSError as exc:
         raise LogFormatError(f"{path}: cannot read ({exc})") from None
+    if based and based[0] != time_base_ns(res.metadata):
+        raise NotStreamable(f"{path}: the time base metadata comes after the data")
     warnings = list(res.warnings) + schema_warnings
     scenario = _scenario(res.metadata, warnings)
     log = LogData(
