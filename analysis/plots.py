@@ -456,7 +456,8 @@ def fig_separations(run: RunSeries, report: dict, pairs: int = 3, zoom: float = 
         ax.plot(run.t[k], d_min[k], "x", color="k", ms=6, mew=1.2, zorder=4, label="_")
         ax.set_xlabel("t (s)")
         ax.grid(True)
-        top = max(1.5 * (r_out or 0.0), 1.15 * float(np.nanmax(d_min[sel])))
+        shown = d_min[sel][np.isfinite(d_min[sel])]  # a diverged run's distances end in inf and NaN
+        top = max(1.5 * (r_out or 0.0), 1.15 * float(shown.max()) if shown.size else 1.0)
         ax.set_ylim(0, top)
     p_min = int(np.nanargmin(d[k]))
     axes[0].set_ylabel("inter-quadrotor distance (m)")
