@@ -127,8 +127,8 @@ def test_absurd_step_counts_are_refused_at_once(tmp_path, args):
 def test_the_step_limit_can_be_raised_or_lifted(tmp_path):
     line = run_refused(tmp_path, "--set", "duration=0.2", "--max-steps", "100")
     assert "200 steps" in line and "100" in line
-    out = tmp_path / "y.mcap"
     for limit in ("200", "0"):
+        out = tmp_path / f"y-{limit}.mcap"
         res = CliRunner().invoke(main, ["run", "-q", "--set", "duration=0.2", "--max-steps", limit, "-o", str(out)])
         assert res.exit_code == 0, res.output
 
