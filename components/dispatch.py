@@ -56,7 +56,7 @@ if kernel.COMPILED:
     # Not cached themselves: a cache index holds every type it was compiled for, and one kernel-data class
     # from a module another process cannot import would make the index unreadable there. The callers
     # (the components' steps seen from Python, the step loop) are cached with these compiled in.
-    @overload(initialize, jit_options={"nogil": True, "error_model": "numpy"})
+    @overload(initialize, inline="always", jit_options={"nogil": True, "error_model": "numpy"})
     def _initialize_overload(data, t0):
         init = _KERNELS[data.instance_class][0]
 
@@ -65,7 +65,7 @@ if kernel.COMPILED:
 
         return impl
 
-    @overload(step, jit_options={"nogil": True, "error_model": "numpy"})
+    @overload(step, inline="always", jit_options={"nogil": True, "error_model": "numpy"})
     def _step_overload(data, t, h):
         kern = _KERNELS[data.instance_class][1]
 

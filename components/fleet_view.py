@@ -47,7 +47,9 @@ def refresh(d: FleetViewData, t: float, h: float) -> int:
     """Copy every source row into the stacked outputs."""
     w = d.work
     for i in range(len(w.destinations)):
-        w.destinations[i][:] = w.sources[i]
+        destination, source = w.destinations[i], w.sources[i]
+        for c in range(source.shape[0]):
+            destination[c] = source[c]
     return 0
 
 

@@ -194,13 +194,20 @@ if COMPILED:
         dispatcher.__doc__ = fn.__doc__
         return dispatcher
 
-    def law(fn):
-        """A law (or a component step): compiled by numba, cached on disk, GIL released."""
-        return _compile(fn)
+    def law(fn=None, *, allocates: bool = False):
+        """A law (or a component step): compiled by numba, cached on disk, GIL released.
+
+        Compiled without numba's reference counting unless ``allocates`` (the law creates arrays): the
+        kernels only read and write arrays their callers own, and counting every array a structure holds
+        at every call would cost more than the laws themselves.
+        """
+        if fn is None:
+            return lambda f: law(f, allocates=allocates)
+        return _compile(fn, _nrt=allocates)
 
     def inline_law(fn):
         """A tiny law inlined where it is called (a call would copy its tuple arguments)."""
-        return _compile(fn, inline="always")
+        return _compile(fn, inline="always", _nrt=False)
 
     rows = range
 
@@ -280,8 +287,10 @@ if COMPILED:
 
 else:
 
-    def law(fn):
+    def law(fn=None, *, allocates: bool = False):
         """A law (or a component step): plain Python on numpy columns."""
+        if fn is None:
+            return lambda f: f
         return fn
 
     inline_law = law

@@ -39,7 +39,7 @@ def new_pair_list(n: int, weights: np.ndarray) -> PairList:
     )
 
 
-@law
+@law(allocates=True)
 def build_pairs(pairs: PairList, p: np.ndarray, weights: np.ndarray, reach: float) -> None:
     """Every ordered pair with a non-zero weight within ``reach`` of each other at ``p``, row-major."""
     n = p.shape[0]
@@ -58,7 +58,7 @@ def build_pairs(pairs: PairList, p: np.ndarray, weights: np.ndarray, reach: floa
     pairs.reference[:, :] = p
 
 
-@law
+@law(allocates=True)
 def refresh_pairs(pairs: PairList, p: np.ndarray, weights: np.ndarray, radius: float, skin: float) -> None:
     """Keep the list valid for ``radius``: rebuild it when some vehicle moved ``skin / 2`` since it was built
     (or it never was)."""

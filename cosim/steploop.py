@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from quadfleet.components import dispatch
-from quadfleet.components.kernel import COMPILED, law
+from quadfleet.components.kernel import COMPILED, inline_law, law
 
 if COMPILED:
     from numba import literal_unroll
@@ -112,16 +112,18 @@ class SceneCapture(NamedTuple):
     points: np.ndarray  # int64 (rows,) the communication point of each row
 
 
-@law
+@inline_law
 def copy_in(sched: Schedule, lo: int, hi: int, ilo: int, ihi: int) -> None:
     """An entry's incoming transfers: the connected outputs into its inputs."""
     for c in range(lo, hi):
-        sched.dst[c][:] = sched.src[c]
+        for i in range(sched.dst[c].shape[0]):
+            sched.dst[c][i] = sched.src[c][i]
     for c in range(ilo, ihi):
-        sched.idst[c][:] = sched.isrc[c]
+        for i in range(sched.idst[c].shape[0]):
+            sched.idst[c][i] = sched.isrc[c][i]
 
 
-@law
+@inline_law
 def master_step(sched: Schedule, k: int) -> int:
     """Communication step ``k`` (``t_k = t0 + k h``): transfers and the due components' steps; 0 or FAILED.
 
@@ -162,7 +164,9 @@ def stage_row(rec: Recording, i: int, label: float) -> int:
             rec.stages[col] = label
         else:
             w0 = rec.r_word[r]
-            rec.stages[col : col + n] = rec.blocks[b][w0 : w0 + n]
+            block = rec.blocks[b]
+            for c in range(n):
+                rec.stages[col + c] = block[w0 + c]
         col += n
     rec.counts[i] += 1
     return FULL if rec.counts[i] == rec.rows else 0
@@ -230,7 +234,9 @@ def capture_scene(scene: SceneCapture, k: int) -> int:
         return 0
     row = scene.count[0]
     for i in range(len(scene.sources)):
-        scene.buffers[i][row, :] = scene.sources[i]
+        buffer, source = scene.buffers[i], scene.sources[i]
+        for c in range(source.shape[0]):
+            buffer[row, c] = source[c]
     scene.points[row] = k + 1
     scene.count[0] = row + 1
     if row + 1 == scene.buffers[0].shape[0]:
