@@ -3,6 +3,11 @@
     B(d; r, R)  = 4 (R^2 - r^2)(R^2 - d^2) / (d^2 - r^2)^3     on r < d < R, 0 elsewhere      (eq. 5)
     B'(d; r, R) = -8 d (R^2 - r^2)(3 R^2 - r^2 - 2 d^2) / (d^2 - r^2)^4
 
+Every difference of squares is evaluated as a product, ``d^2 - r^2 = (d - r)(d + r)`` (and
+``3 R^2 - r^2 - 2 d^2 = (R^2 - r^2) + 2 (R^2 - d^2)``): ``d - r`` is exact where it is small, so the
+barrier keeps full relative accuracy a hair from either radius, where ``d * d - r * r`` would cancel
+(a relative error of ``1e-16 r^2 / (d^2 - r^2)``, cubed: 1e-10 at d = r (1 + 1e-6), tens of percent one ulp above r).
+
 The printed integral of B does not exist and the printed division by the velocity is singular, so the
 avoidance acts through the velocity-level vector ``B(|r|) r`` of each pair and its exact time derivative
 (docs/deviations.md). The barrier is evaluated at ``d_eff = max(d, r + clamp (R - r))``: with
@@ -26,16 +31,17 @@ from quadfleet.components.vec import add3, dot3, scale3
 def barrier(d, r, R):
     """``B(d; r, R)`` of eq. (5) on ``r < d < R``, 0 elsewhere."""
     inside = np.logical_and(d > r, d < R)
-    base = select(inside, d * d - r * r, 1.0)
-    return select(inside, 4.0 * (R * R - r * r) * (R * R - d * d) / (base * base * base), 0.0)
+    base = select(inside, (d - r) * (d + r), 1.0)
+    return select(inside, 4.0 * ((R - r) * (R + r)) * ((R - d) * (R + d)) / (base * base * base), 0.0)
 
 
 @law
 def barrier_slope(d, r, R):
     """``dB/dd`` on ``r < d < R``, 0 elsewhere."""
     inside = np.logical_and(d > r, d < R)
-    base = select(inside, d * d - r * r, 1.0)
-    return select(inside, -8.0 * d * (R * R - r * r) * (3.0 * R * R - r * r - 2.0 * d * d) / (base * base) ** 2, 0.0)
+    base = select(inside, (d - r) * (d + r), 1.0)
+    K = (R - r) * (R + r)
+    return select(inside, -8.0 * d * K * (K + 2.0 * ((R - d) * (R + d))) / (base * base) ** 2, 0.0)
 
 
 @law
@@ -69,10 +75,11 @@ def connectivity_barrier(d, r, R, clamp: float):
     clamped = d > ceiling
     de = select(clamped, ceiling, d)
     active = de > r
-    K = R * R - r * r
-    w = R * R - de * de
-    B = select(active, 4.0 * K * (de * de - r * r) / (w * w * w), 0.0)
-    slope = 8.0 * de * K * (R * R + 2.0 * de * de - 3.0 * r * r) / (w * w * w * w)
+    K = (R - r) * (R + r)
+    w = (R - de) * (R + de)
+    above = (de - r) * (de + r)
+    B = select(active, 4.0 * K * above / (w * w * w), 0.0)
+    slope = 8.0 * de * K * (K + 2.0 * above) / (w * w * w * w)
     return B, select(np.logical_and(active, np.logical_not(clamped)), slope, 0.0)
 
 
@@ -89,5 +96,5 @@ def connectivity_term(rel_p, rel_v, r, R, clamp: float):
 def potential(d, r, R):
     """``V(d) = ((R^2 - d^2)/(d^2 - r^2))^2`` on ``(r, R)``, 0 for ``d >= R``: ``dV/dd = -d B(d)``."""
     inside = np.logical_and(d > r, d < R)
-    base = select(inside, d * d - r * r, 1.0)
-    return select(inside, ((R * R - d * d) / base) ** 2, 0.0)
+    base = select(inside, (d - r) * (d + r), 1.0)
+    return select(inside, ((R - d) * (R + d) / base) ** 2, 0.0)
