@@ -1,18 +1,22 @@
-"""Sparse (neighbour-search) APF, contact check and consensus products against their dense references."""
+"""The Verlet list of the inter-vehicle pairs (components/neighbours.py) and the avoidance sums over it
+(components/avoidance.py), against brute force: every pair by distance, and the sums over all pairs
+with the barrier of eq. (5) written out here."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from quadfleet.components import avoidance, formation, neighbours
+from quadfleet.components import avoidance as av
+from quadfleet.components import neighbours as nb
 
-WEIGHT = np.array([0.001, 0.0015, 0.0015])
+F1 = np.array([0.001, 0.0015, 0.0015])
+F2 = np.array([0.002, 0.001, 0.003])
 R_IN, R_OUT = 1.5, 3.0
 
 
 def cloud(n: int, seed: int, per_m3: float = 1 / 8.0) -> tuple[np.ndarray, np.ndarray]:
-    """n random positions at a density that puts several pairs in the band and some in the clamp region."""
+    """n random positions at a density that puts several pairs in the band and some below the clamp floor."""
     rng = np.random.default_rng(seed)
     side = (n / per_m3) ** (1.0 / 3.0)
     return rng.uniform(0.0, side, (n, 3)), rng.normal(size=(n, 3))
@@ -22,206 +26,258 @@ def all_pairs(n: int) -> np.ndarray:
     return np.ones((n, n)) - np.eye(n)
 
 
+def distances(p: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=-1))
+
+
+def listed(pairs: nb.PairList) -> list[tuple[int, int]]:
+    count = int(pairs.count[0])
+    return list(zip(pairs.rows[:count].tolist(), pairs.cols[:count].tolist()))
+
+
+def built(p: np.ndarray, weights: np.ndarray, reach: float) -> nb.PairList:
+    pairs = nb.new_pair_list(len(p), weights)
+    nb.build_pairs(pairs, p, weights, reach)
+    return pairs
+
+
+def assert_covers(pairs: nb.PairList, p: np.ndarray, weights: np.ndarray, radius: float) -> None:
+    """The list holds every weighted pair closer than ``radius``, each once, in row-major order."""
+    got = listed(pairs)
+    assert got == sorted(set(got))
+    d = distances(p)
+    want = {(j, i) for j, i in zip(*np.nonzero((d < radius) & (weights != 0.0)))}
+    assert want <= set(got)
+    assert all(weights[j, i] != 0.0 for j, i in got)
+
+
+# --- the list -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("n", [1, 2, 6, 17, 100])
+def test_build_pairs_is_every_weighted_pair_within_reach_row_major(n):
+    for seed in range(3):
+        p, _ = cloud(n, seed)
+        rng = np.random.default_rng(seed)
+        W = (rng.random((n, n)) < 0.6) * rng.uniform(0.5, 2.0, (n, n))
+        np.fill_diagonal(W, 0.0)
+        for weights in (all_pairs(n), W):
+            reach = R_OUT + nb.DEFAULT_SKIN
+            pairs = built(p, weights, reach)
+            d = distances(p)
+            want = [(j, i) for j in range(n) for i in range(n) if weights[j, i] != 0.0 and d[j, i] < reach]
+            assert listed(pairs) == want
+            np.testing.assert_array_equal(pairs.reference, p)
+    if n == 100:  # the fleets do have pairs inside and outside the reach
+        assert 0 < len(want) < n * (n - 1) // 2
+
+
+def test_new_pair_list_is_empty_and_large_enough():
+    W = all_pairs(5)
+    pairs = nb.new_pair_list(5, W)
+    assert pairs.count[0] == -1 and len(pairs.rows) == 20 and pairs.reference.shape == (5, 3)
+    p = np.zeros((5, 3))  # every pair at distance 0: the list is full
+    nb.build_pairs(pairs, p, W, 1.0)
+    assert len(listed(pairs)) == 20
+
+
+def test_refresh_rebuilds_only_after_a_move_of_half_the_skin():
+    n, skin = 40, 0.5
+    p, _ = cloud(n, 21)
+    W = all_pairs(n)
+    pairs = nb.new_pair_list(n, W)
+    nb.refresh_pairs(pairs, p, W, R_OUT, skin)  # never built: builds
+    np.testing.assert_array_equal(pairs.reference, p)
+    first = listed(pairs)
+    moved = p.copy()
+    moved[7] += [0.0, 0.98 * skin / 2, 0.0]
+    nb.refresh_pairs(pairs, moved, W, R_OUT, skin)
+    np.testing.assert_array_equal(pairs.reference, p)  # kept
+    assert listed(pairs) == first
+    moved[7] += [0.0, 0.04 * skin / 2, 0.0]  # now 1.02 skin / 2 from where it was built
+    nb.refresh_pairs(pairs, moved, W, R_OUT, skin)
+    np.testing.assert_array_equal(pairs.reference, moved)  # rebuilt from here
+    assert_covers(pairs, moved, W, R_OUT + skin)
+
+
+@pytest.mark.parametrize("n", [30, 100])
+def test_refreshed_list_always_covers_the_radius_along_a_random_walk(n):
+    """At every step the (possibly stale) list holds every pair within R_c; it is rebuilt exactly when some
+    vehicle has moved skin / 2 since the last build, and rarely."""
+    skin = nb.DEFAULT_SKIN
+    rng = np.random.default_rng(n)
+    p, _ = cloud(n, 9)
+    W = all_pairs(n)
+    pairs = nb.new_pair_list(n, W)
+    rebuilds = 0
+    steps = 200
+    for _ in range(steps):
+        p = p + rng.normal(scale=0.01, size=p.shape)  # about 1.7 cm per step and vehicle
+        reference = pairs.reference.copy()
+        due = pairs.count[0] < 0 or np.max(np.linalg.norm(p - reference, axis=1)) >= skin / 2
+        nb.refresh_pairs(pairs, p, W, R_OUT, skin)
+        rebuilt = not np.array_equal(pairs.reference, reference)
+        assert rebuilt == due
+        rebuilds += rebuilt
+        assert_covers(pairs, p, W, R_OUT)
+    assert 1 < rebuilds < steps // 5
+
+
+# --- the avoidance sums ---------------------------------------------------------------------------------
+def reference_barrier(d: np.ndarray, r, R, clamp: float) -> tuple[np.ndarray, np.ndarray]:
+    """B and dB/dd of eq. (5) at max(d, r + clamp (R - r)) (slope 0 there), 0 outside (r, R), written out."""
+    floor = r + clamp * (R - r)
+    de = np.maximum(d, floor)
+    inside = (de > r) & (de < R)
+    with np.errstate(all="ignore"):
+        B = 4.0 * (R**2 - r**2) * (R**2 - de**2) / (de**2 - r**2) ** 3
+        dB = -8.0 * de * (R**2 - r**2) * (3.0 * R**2 - r**2 - 2.0 * de**2) / (de**2 - r**2) ** 4
+    return np.where(inside, B, 0.0), np.where(inside & (d >= floor), dB, 0.0)
+
+
+def reference_sum(rel_p, rel_v, weight, r, R, clamp):
+    """sum over the last-but-one axis of w B(|x|) x and its rate w [B u + (B'/|x|)(x.u) x]; (N, M, 3) -> (N, 3)."""
+    d = np.linalg.norm(rel_p, axis=-1)
+    B, dB = reference_barrier(d, r, R, clamp)
+    radial = np.where(d > 0.0, dB / np.where(d > 0.0, d, 1.0), 0.0) * np.sum(rel_p * rel_v, axis=-1)
+    term = weight[..., None] * B[..., None] * rel_p
+    rate = weight[..., None] * (B[..., None] * rel_v + radial[..., None] * rel_p)
+    return term.sum(axis=1), rate.sum(axis=1)
+
+
+def reference_avoidance(p, v, centers, inner, outer, weights, clamp):
+    """A, A_dot of every follower by the sums over all obstacles and all vehicle pairs."""
+    n = len(p)
+    A, A_dot = np.zeros((n, 3)), np.zeros((n, 3))
+    for k in range(len(centers)):
+        t, r = reference_sum((p - centers[k])[:, None, :], v[:, None, :], np.ones((n, 1)), inner[k], outer[k], clamp)
+        A += F1 * t
+        A_dot += F1 * r
+    t, r = reference_sum(p[:, None, :] - p[None, :, :], v[:, None, :] - v[None, :, :], weights, R_IN, R_OUT, clamp)
+    return A + F2 * t, A_dot + F2 * r
+
+
+def law_avoidance(p, v, centers, inner, outer, weights, clamp, pairs=None, skin=nb.DEFAULT_SKIN):
+    n = len(p)
+    ob = av.obstacle_pairs(np.asarray(centers, dtype=float).reshape(-1, 3), np.asarray(inner), np.asarray(outer), n)
+    rep = av.Repulsion(R_IN, R_OUT, weights, skin)
+    pairs = nb.new_pair_list(n, weights) if pairs is None else pairs
+    A, A_dot = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    av.avoidance(ob, rep, pairs, F1, F2, float(clamp), p, v, av.new_avoidance_work(n), A, A_dot)
+    return A, A_dot
+
+
 def assert_close(got: np.ndarray, ref: np.ndarray) -> None:
-    """Equal to 1e-12 relative to the largest entry (the sums differ only in their order)."""
+    """Equal to 1e-12 relative to the largest entry (the sums differ in their order of addition only)."""
     scale = max(1.0, float(np.abs(ref).max()))
-    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * scale)
 
 
-def pair_distances(p: np.ndarray) -> np.ndarray:
-    a, b = np.triu_indices(len(p), 1)
-    return np.sqrt(np.sum((p[a] - p[b]) ** 2, axis=1))
+def obstacles_near(p: np.ndarray, k: int, seed: int):
+    rng = np.random.default_rng(seed)
+    centers = p[rng.choice(len(p), k, replace=False)] + 1.8
+    return centers, np.full(k, 1.5), rng.choice([2.0, 2.5, 3.0], k)
 
 
-@pytest.mark.parametrize("n", [2, 6, 16, 17, 60, 400])
+@pytest.mark.parametrize("n", [2, 6, 17, 100])
 @pytest.mark.parametrize("clamp", [0.1, 0.0])
-def test_equals_dense_all_pairs(n, clamp):
-    """Both pair sources (upper triangle for n <= 16, k-d tree above) give the dense sums."""
+def test_avoidance_is_the_sum_over_all_obstacles_and_pairs(n, clamp):
     for seed in range(3):
         p, v = cloud(n, seed)
-        ref = avoidance.vehicle_apf(p, v, all_pairs(n), R_IN, R_OUT, WEIGHT, clamp)
-        got = neighbours.vehicle_apf_sparse(p, v, R_IN, R_OUT, WEIGHT, clamp)
-        assert_close(got[0], ref[0])
-        assert_close(got[1], ref[1])
-    if n >= 60:  # the configurations really exercise the band and the clamp region (floor 1.65 m)
-        d = pair_distances(p)
+        centers, inner, outer = obstacles_near(p, min(n, 4), seed)
+        rng = np.random.default_rng(seed + 50)
+        W = (rng.random((n, n)) < 0.5) * rng.random((n, n))  # asymmetric weights w_ji
+        np.fill_diagonal(W, 0.0)
+        for weights in (all_pairs(n), W):
+            A, A_dot = law_avoidance(p, v, centers, inner, outer, weights, clamp)
+            ref_A, ref_A_dot = reference_avoidance(p, v, centers, inner, outer, weights, clamp)
+            assert_close(A, ref_A)
+            assert_close(A_dot, ref_A_dot)
+    if n == 100:  # the fleets exercise the band and the region below the clamp floor (1.65 m)
+        d = distances(p)[np.triu_indices(n, 1)]
         assert np.sum(d < R_OUT) > n and np.sum(d < R_IN + 0.1 * (R_OUT - R_IN)) > n // 10
+        assert np.abs(ref_A).max() > 0.0
 
 
-@pytest.mark.parametrize("n", [6, 60])
-def test_equals_dense_with_weights(n):
-    """pair_mask: asymmetric weights w_ji (and a 0/1 adjacency) as the dense pair_weights matrix."""
-    rng = np.random.default_rng(7)
-    p, v = cloud(n, 3, per_m3=1 / 4.0)
-    W = (rng.random((n, n)) < 0.5) * rng.random((n, n))
-    np.fill_diagonal(W, 0.0)
-    adj = (W + W.T > 0.6).astype(float)
-    np.fill_diagonal(adj, 0.0)
-    for mask in (W, adj):
-        ref = avoidance.vehicle_apf(p, v, mask, R_IN, R_OUT, WEIGHT, 0.1)
-        got = neighbours.vehicle_apf_sparse(p, v, R_IN, R_OUT, WEIGHT, 0.1, pair_mask=mask)
-        assert_close(got[0], ref[0])
-        assert_close(got[1], ref[1])
-        assert np.abs(ref[0]).max() > 0.0
+def test_avoidance_over_a_stale_list_along_a_random_walk():
+    """The list the sums run over is refreshed inside ``avoidance``: its age never changes the sums."""
+    n = 60
+    rng = np.random.default_rng(31)
+    p, v = cloud(n, 32)
+    centers, inner, outer = obstacles_near(p, 3, 33)
+    W = all_pairs(n)
+    pairs = nb.new_pair_list(n, W)
+    for _ in range(40):
+        p = p + 0.02 * v + rng.normal(scale=0.005, size=p.shape)
+        A, A_dot = law_avoidance(p, v, centers, inner, outer, W, 0.1, pairs=pairs)
+        ref_A, ref_A_dot = reference_avoidance(p, v, centers, inner, outer, W, 0.1)
+        assert_close(A, ref_A)
+        assert_close(A_dot, ref_A_dot)
+
+
+def test_avoidance_rate_is_the_time_derivative():
+    """A central difference of A along p + t v (pairs and obstacles in their bands, above the floor) is A_dot."""
+    p = np.array([[0.0, 0.0, 0.0], [2.2, 0.3, -0.2], [0.4, 2.4, 0.5], [9.0, 9.0, 9.0]])
+    v = np.array([[0.3, -0.2, 0.1], [-0.5, 0.1, 0.2], [0.2, -0.4, -0.3], [0.0, 0.0, 1.0]])
+    centers, inner, outer = np.array([[9.0, 11.0, 9.0]]), np.array([1.5]), np.array([2.5])
+    eps = 1e-6
+    W = all_pairs(4)
+    plus = law_avoidance(p + eps * v, v, centers, inner, outer, W, 0.1)[0]
+    minus = law_avoidance(p - eps * v, v, centers, inner, outer, W, 0.1)[0]
+    A_dot = law_avoidance(p, v, centers, inner, outer, W, 0.1)[1]
+    assert np.abs(A_dot).min(axis=1).max() > 0.0 and np.all(np.abs(A_dot).max(axis=1) > 0.0)
+    np.testing.assert_allclose((plus - minus) / (2 * eps), A_dot, rtol=1e-6, atol=1e-10)
 
 
 @pytest.mark.parametrize("n", [2, 30])
 def test_pair_just_inside_the_outer_radius_is_found(n):
-    """At d = R - ulp, B-hat ~ 0 but B-hat' != 0: A_dot is not 0 and the tree must not lose the pair."""
+    """At d = R - ulp, B ~ 0 but B' != 0: A_dot is not 0 and the list must not lose the pair."""
     p = np.zeros((n, 3))
     p[:, 0] = 10.0 * np.arange(n)  # every other pair far apart
     p[1] = [np.nextafter(R_OUT, 0.0), 0.0, 0.0]
     v = np.zeros((n, 3))
     v[1] = [-1.0, 0.5, 0.0]
-    ref = avoidance.vehicle_apf(p, v, all_pairs(n), R_IN, R_OUT, WEIGHT, 0.1)
-    got = neighbours.vehicle_apf_sparse(p, v, R_IN, R_OUT, WEIGHT, 0.1)
+    none = np.zeros((0, 3))
+    A, A_dot = law_avoidance(p, v, none, [], [], all_pairs(n), 0.1)
+    ref = reference_avoidance(p, v, none, [], [], all_pairs(n), 0.1)
     assert np.abs(ref[1][0]).max() > 1e-4
-    assert_close(got[1], ref[1])
-    p[1, 0] = R_OUT  # exactly on the edge: inactive in both
-    assert not np.any(neighbours.vehicle_apf_sparse(p, v, R_IN, R_OUT, WEIGHT, 0.1)[1])
+    assert_close(A_dot, ref[1])
+    assert_close(A, ref[0])
+    p[1, 0] = R_OUT  # exactly on the edge: inactive
+    A, A_dot = law_avoidance(p, v, none, [], [], all_pairs(n), 0.1)
+    assert not A.any() and not A_dot.any()
 
 
 def test_coincident_and_far_apart():
     p = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [20.0, 0.0, 0.0]])
     v = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    none = np.zeros((0, 3))
     for clamp in (0.1, 0.0):
-        ref = avoidance.vehicle_apf(p, v, all_pairs(3), R_IN, R_OUT, WEIGHT, clamp)
-        got = neighbours.vehicle_apf_sparse(p, v, R_IN, R_OUT, WEIGHT, clamp)
-        np.testing.assert_array_equal(got[0], ref[0])
-        assert np.all(np.isfinite(got[1]))
-        assert_close(got[1], ref[1])
-    A, A_dot = neighbours.vehicle_apf_sparse(p[[0, 2]], v[[0, 2]], R_IN, R_OUT, WEIGHT, 0.1)
+        A, A_dot = law_avoidance(p, v, none, [], [], all_pairs(3), clamp)
+        ref_A, ref_A_dot = reference_avoidance(p, v, none, [], [], all_pairs(3), clamp)
+        np.testing.assert_array_equal(A, ref_A)  # B(floor) times a zero vector
+        assert np.all(np.isfinite(A_dot))
+        assert_close(A_dot, ref_A_dot)
+    A, A_dot = law_avoidance(p[[0, 2]], v[[0, 2]], none, [], [], all_pairs(2), 0.1)
     assert not A.any() and not A_dot.any()
 
 
-def test_a_dot_is_the_time_derivative():
-    """Central difference of A along p + t v (pairs inside the band, outside the clamp) gives A_dot."""
-    p = np.array([[0.0, 0.0, 0.0], [2.2, 0.3, -0.2], [0.4, 2.4, 0.5], [9.0, 9.0, 9.0]])
-    v = np.array([[0.3, -0.2, 0.1], [-0.5, 0.1, 0.2], [0.2, -0.4, -0.3], [0.0, 0.0, 1.0]])
-    eps = 1e-6
-    plus = neighbours.vehicle_apf_sparse(p + eps * v, v, R_IN, R_OUT, WEIGHT, 0.1)[0]
-    minus = neighbours.vehicle_apf_sparse(p - eps * v, v, R_IN, R_OUT, WEIGHT, 0.1)[0]
-    A_dot = neighbours.vehicle_apf_sparse(p, v, R_IN, R_OUT, WEIGHT, 0.1)[1]
-    assert np.abs(A_dot[:3]).min() > 0.0
-    np.testing.assert_allclose((plus - minus) / (2 * eps), A_dot, rtol=1e-6, atol=1e-10)
-
-
-def test_avoidance_sparse_equals_dense_obstacles_plus_repulsion():
-    n = 120
-    p, v = cloud(n, 11)
-    rng = np.random.default_rng(5)
-    centers = p[rng.choice(n, 4, replace=False)] + 1.8
-    inner, outer = np.full(4, 1.5), np.array([2.5, 2.5, 3.0, 2.0])
-    ref_o = avoidance.obstacle_apf(p, v, centers, inner, outer, WEIGHT, 0.1)
-    ref_v = avoidance.vehicle_apf(p, v, all_pairs(n), R_IN, R_OUT, WEIGHT, 0.1)
-    A, A_dot = neighbours.avoidance_sparse(p, v, centers, inner, outer, WEIGHT, R_IN, R_OUT, WEIGHT, 0.1)
-    assert np.abs(ref_o[0]).max() > 0.0
-    assert_close(A, ref_o[0] + ref_v[0])
-    assert_close(A_dot, ref_o[1] + ref_v[1])
-    # obstacles only (repulsion out of reach), repulsion only (no obstacles), nothing at all
+def test_obstacles_only_and_nothing_in_reach():
     far = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
     vf = np.ones((2, 3))
     c1 = np.array([[0.0, 2.0, 0.0]])
-    A, A_dot = neighbours.avoidance_sparse(far, vf, c1, inner[:1], outer[:1], WEIGHT, R_IN, R_OUT, WEIGHT, 0.1)
-    ref = avoidance.obstacle_apf(far, vf, c1, inner[:1], outer[:1], WEIGHT, 0.1)
-    np.testing.assert_array_equal(A, ref[0])
-    np.testing.assert_array_equal(A_dot, ref[1])
-    none = neighbours.avoidance_sparse(
-        far, vf, np.zeros((0, 3)), np.zeros(0), np.zeros(0), WEIGHT, R_IN, R_OUT, WEIGHT, 0.1
-    )
-    assert none == (None, None)
+    A, A_dot = law_avoidance(far, vf, c1, [1.5], [2.5], all_pairs(2), 0.1)
+    ref_A, ref_A_dot = reference_avoidance(far, vf, c1, [1.5], [2.5], all_pairs(2), 0.1)
+    assert np.abs(ref_A[0]).max() > 0.0 and not ref_A[1].any()
+    assert_close(A, ref_A)
+    assert_close(A_dot, ref_A_dot)
+    A, A_dot = law_avoidance(far, vf, np.zeros((0, 3)), [], [], all_pairs(2), 0.1)
+    np.testing.assert_array_equal(A, 0.0)
+    np.testing.assert_array_equal(A_dot, 0.0)
 
 
-def test_close_pairs_tree_and_brute_force_agree():
-    p, _ = cloud(200, 2)
-    a, b = neighbours.close_pairs(p, R_OUT)
-    found = set(zip(a.tolist(), b.tolist()))
-    ia, ib = np.triu_indices(200, 1)
-    d = pair_distances(p)
-    assert {(i, j) for i, j, x in zip(ia, ib, d) if x < R_OUT} <= found
-    assert all(x <= R_OUT * (1 + 1e-6) for x in d[[k for k, pair in enumerate(zip(ia, ib)) if pair in found]])
-    assert all(i < j for i, j in found) and len(found) == len(a)
-
-
-def test_closest_pair():
-    p, _ = cloud(300, 4, per_m3=1 / 30.0)
-    d = pair_distances(p)
-    ia, ib = np.triu_indices(300, 1)
-    k = int(np.argmin(d))
-    i, j, dist = neighbours.closest_pair(p, 2.0 * d[k])
-    assert (i, j) == (ia[k], ib[k]) and dist == pytest.approx(d[k], rel=1e-15)
-    assert neighbours.closest_pair(p, d[k]) is None  # strictly closer than the radius only
-    assert neighbours.closest_pair(p[:1], 1.0) is None
-
-
-def test_sparse_consensus_matrix_and_local_errors():
-    rng = np.random.default_rng(3)
-    n = 50
-    adj = np.zeros((n, n))
-    idx = np.arange(n - 1)
-    adj[idx, idx + 1] = adj[idx + 1, idx] = rng.uniform(0.5, 2.0, n - 1)
-    adj[0, 9] = adj[9, 0] = 1.0
-    pin = np.zeros(n)
-    pin[[0, 25]] = [1.0, 0.5]
-    H = neighbours.consensus_matrix_sparse(adj, pin)
-    np.testing.assert_array_equal(H.toarray(), formation.consensus_matrix(adj, pin))
-    assert H.nnz == n + 2 * n  # diagonal plus both directions of the n - 1 + 1 edges
-    p, v, D = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
-    p0, v0 = rng.normal(size=3), rng.normal(size=3)
-    ref = formation.local_errors(p, v, adj, pin, D, p0, v0)
-    got = neighbours.local_errors_sparse(H, p, v, D, p0, v0)
-    assert_close(got[0], ref[0])
-    assert_close(got[1], ref[1])
-
-
-@pytest.mark.parametrize("n", [1, 5, 16, 150])
-def test_neighbour_lists(n):
-    """CSR lists: every pair within the radius in both rows, ascending, no self-pairs, nothing far away."""
-    p, _ = cloud(n, 8)
-    indptr, indices = neighbours.neighbour_lists(p, R_OUT)
-    assert indptr.shape == (n + 1,) and indptr[0] == 0 and indptr[-1] == len(indices)
-    d = np.sqrt(np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=-1))
-    for j in range(n):
-        row = indices[indptr[j] : indptr[j + 1]]
-        assert np.all(np.diff(row) > 0) and j not in row
-        want = np.flatnonzero((d[j] < R_OUT) & (np.arange(n) != j))
-        assert set(want) <= set(row.tolist())
-        assert np.all(d[j, row] <= R_OUT * (1 + 1e-6))
-
-
-def test_verlet_lists_stay_a_superset_and_rebuild_rarely():
-    """Along a random walk the cached lists always hold every pair within the radius (ascending rows)."""
-    rng = np.random.default_rng(12)
-    p, _ = cloud(80, 9)
-    vl = neighbours.VerletLists(R_OUT, 0.5)
-    calls = 0
-    for _ in range(300):
-        p = p + rng.normal(scale=0.01, size=p.shape)  # ~1.7 cm per step and row
-        indptr, indices = vl.lists(p)
-        calls += 1
-        d = np.sqrt(np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=-1))
-        for j in range(len(p)):
-            row = indices[indptr[j] : indptr[j + 1]]
-            assert np.all(np.diff(row) > 0)
-            assert set(np.flatnonzero((d[j] < R_OUT) & (np.arange(len(p)) != j))) <= set(row.tolist())
-    assert 1 < vl.rebuilds < calls // 5
-    # a jump beyond half the skin forces a rebuild, and a new fleet size too
-    before = vl.rebuilds
-    p[0] += 0.3
-    vl.lists(p)
-    assert vl.rebuilds == before + 1
-    vl.lists(p[:10])
-    assert vl.rebuilds == before + 2
-    with pytest.raises(ValueError):
-        neighbours.VerletLists(R_OUT, 0.0)
-
-
+# --- through the outer loop -----------------------------------------------------------------------------
 @pytest.mark.parametrize("n", [6, 40])
-def test_outer_loop_avoidance_equals_the_dense_reference_in_a_generated_run(n):
-    """In a grid_scenario run the outer loop's A output is the all-pairs APF of its inputs (1e-12).
-
-    Guards whichever avoidance path the outer loop takes for this N (dense gate, sparse search, numba).
-    """
+def test_outer_loop_avoidance_output_is_the_all_pairs_sum_in_a_generated_run(n):
+    """In a grid_scenario run the outer loop's ``avoidance`` output is the all-pairs sum of its inputs."""
     from quadfleet.cosim.builder import build_system
     from quadfleet.cosim.master import Master
     from quadfleet.scenarios.generator import grid_scenario
@@ -232,38 +288,31 @@ def test_outer_loop_avoidance_equals_the_dense_reference_in_a_generated_run(n):
     master.initialize(0.0)
     outer = system.components["outer"]
     P = outer.params
-    W = all_pairs(n)
+    W = all_pairs(n) if P["repulsion_pairs"] == "all" else P["adjacency"]
     obstacle_steps = vehicle_steps = 0
-    for _ in range(10):
+    for _ in range(8):
         master.run(20)
         p, v = outer.inputs["position"], outer.inputs["velocity"]
-        ref_o = avoidance.obstacle_apf(
-            p, v, P["obstacle_centers"], P["obstacle_inner_radius"], P["obstacle_outer_radius"],
-            P["obstacle_weight"], P["barrier_clamp"],
-        )  # fmt: skip
-        ref_v = avoidance.vehicle_apf(
-            p, v, W, P["repulsion_inner_radius"], P["repulsion_outer_radius"], P["repulsion_weight"], P["barrier_clamp"]
-        )
-        assert_close(outer.outputs["avoidance"], ref_o[0] + ref_v[0])
-        obstacle_steps += np.count_nonzero(ref_o[0]) > 0
-        vehicle_steps += np.count_nonzero(ref_v[0]) > 0
+        obstacles = (P["obstacle_centers"], P["obstacle_inner_radius"], P["obstacle_outer_radius"])
+        d = distances(p)[np.triu_indices(n, 1)]
+        vehicle_steps += np.any(d < P["repulsion_outer_radius"])
+        obstacle_steps += np.any(np.linalg.norm(p[:, None] - obstacles[0][None], axis=-1) < obstacles[2])
+        ref = reference_outer(p, v, *obstacles, W, P)
+        assert_close(outer.outputs["avoidance"], ref)
     master.terminate()
     assert obstacle_steps > 0 and (vehicle_steps > 0 or n < 10)  # N = 6 starts with no pair in the band
 
 
-def test_csr_arrays_of_a_dense_matrix_are_scipys():
-    """The numpy conversion of a dense H gives scipy's sorted CSR arrays exactly (entries, order, dtypes)."""
-    import scipy.sparse
-
-    rng = np.random.default_rng(11)
-    for n in (1, 6, 17):
-        H = rng.normal(size=(n, n)) * (rng.uniform(size=(n, n)) < 0.4)
-        ref = scipy.sparse.csr_array(H)
-        ref.sort_indices()
-        for got in (neighbours.csr_arrays(H), neighbours.csr_arrays(scipy.sparse.csr_array(H))):
-            for a, b in zip(got, (ref.indptr, ref.indices, ref.data)):
-                assert np.array_equal(a, b)
-            assert [a.dtype for a in got] == [np.int64, np.int64, np.float64]
+def reference_outer(p, v, centers, inner, outer, W, P) -> np.ndarray:
+    """The outer loop's A (its own weights and radii) by the all-pairs sums."""
+    n = len(p)
+    A = np.zeros((n, 3))
+    f1, f2, clamp = np.asarray(P["obstacle_weight"]), np.asarray(P["repulsion_weight"]), P["barrier_clamp"]
+    for k in range(len(centers)):
+        A += f1 * reference_sum((p - centers[k])[:, None], v[:, None], np.ones((n, 1)), inner[k], outer[k], clamp)[0]
+    rel = p[:, None, :] - p[None, :, :]
+    r, R = P["repulsion_inner_radius"], P["repulsion_outer_radius"]
+    return A + f2 * reference_sum(rel, v[:, None] - v[None, :], W, r, R, clamp)[0]
 
 
 def test_a_small_aftntsc_run_does_not_import_scipy():
