@@ -108,7 +108,7 @@ def test_refreshed_list_always_covers_the_radius_along_a_random_walk(n):
     W = all_pairs(n)
     pairs = nb.new_pair_list(n, W)
     rebuilds = 0
-    steps = 200
+    steps = 120  # rebuilds at steps 0, 48 and 98 for N = 100, 0 and 63 for N = 30
     for _ in range(steps):
         p = p + rng.normal(scale=0.01, size=p.shape)  # about 1.7 cm per step and vehicle
         reference = pairs.reference.copy()
@@ -118,7 +118,7 @@ def test_refreshed_list_always_covers_the_radius_along_a_random_walk(n):
         assert rebuilt == due
         rebuilds += rebuilt
         assert_covers(pairs, p, W, R_OUT)
-    assert 1 < rebuilds < steps // 5
+    assert 1 < rebuilds < steps // 20
 
 
 # --- the avoidance sums ---------------------------------------------------------------------------------

@@ -312,6 +312,20 @@ def test_thrust_mode_accelerates_along_minus_b3():
     np.testing.assert_allclose(plant.outputs["quaternion"][0], Q, rtol=0, atol=1e-15)
 
 
+def test_thrust_acts_along_minus_b3_for_any_attitude():
+    """Without gravity and disturbances, a tilted body at rest: v(t) = -(T / m) t R(Q)^T e3."""
+    Q = np.array([0.3, -0.5, 0.2, 0.8])
+    Q /= np.linalg.norm(Q)
+    m, T, h, steps = 0.8, 3.0, 5e-3, 40
+    plant = make_plant(n_agents=1, actuation="thrust", mass=m, gravity=0.0, disturbance=False, initial_quaternion=Q,
+                       initial_position=[0.0, 0.0, 0.0])  # fmt: skip
+    plant.set_input("thrust", [T])
+    t = run(plant, 0.0, h, steps)
+    b3 = rotation(Q).T @ E3
+    np.testing.assert_allclose(plant.outputs["velocity"][0], -(T / m) * t * b3, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(plant.outputs["position"][0], -(T / m) * 0.5 * t * t * b3, rtol=0, atol=1e-14)
+
+
 def test_force_mode_ignores_attitude():
     m, h, steps = 1.3, 5e-3, 40
     plant = make_plant(n_agents=2, mass=m, disturbance=False, initial_position=[0.0, 0.0, 0.0],

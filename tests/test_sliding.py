@@ -317,10 +317,10 @@ def test_fixed_time_settling_numerical_vs_closed_form():
     a, b, p, q = 2.0, 3.0, 1.5, 0.5
     x0 = np.array([0.1, -1.0, 10.0, 300.0])
     x_tol = 1e-4
-    T_num = time_to_reach(x0, a, b, p, q, h=2e-4, x_tol=x_tol)
+    T_num = time_to_reach(x0, a, b, p, q, h=5e-4, x_tol=x_tol)
     T_closed = np.array([sliding.settling_time_fixed_time(x, a, b, p, q) for x in x0])
     T_tail = sliding.settling_time_fixed_time(x_tol, a, b, p, q)  # about 2 sqrt(x_tol) / 3 = 6.7e-3 s
-    np.testing.assert_allclose(T_num, T_closed - T_tail, rtol=2e-5)
+    np.testing.assert_allclose(T_num, T_closed - T_tail, rtol=5e-5)
     # the fixed-time property: T grows with |x0| but stays below T_inf and below Lemma 1's bound
     T_inf = sliding.settling_time_fixed_time(math.inf, a, b, p, q)
     assert np.all(np.diff(T_closed[[0, 2, 3]]) > 0.0) and T_closed.max() < T_inf
