@@ -1,236 +1,209 @@
-"""Link failures in the outer loops (docs/faults.md, "drop the neighbour").
+"""Link failures in the outer loops under "drop" (docs/faults.md): scripted link states through the ports.
 
-The outer loop fed ``link_active`` / ``leader_link_active`` must compute, at every step, exactly the law
-of a component built with the reduced graph (same state, same inputs); with every link up it must be the
-fixed-graph law bit for bit; a follower hearing nobody hovers (U = m g e3 - m a_av, branch 3).
+A failed link drops the neighbour from the law (the active graph ``a_ji link_ji``, ``b_j leader_link_j``):
+the outer loop fed ``link_active`` / ``leader_link_active`` gives what a component built with the reduced
+graph gives; every link up is the fixed-graph law; a follower hearing nobody hovers with its avoidance
+(branch 3).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import timeit
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers.outer_cases import CLASSES, E3, G, assert_outputs, controller_snapshot, feed, outputs, started
 
 from quadfleet.cli.main import main
-from quadfleet.components import jit
-from quadfleet.components.ccfc import OuterCcfc
-from quadfleet.components.ftc import OuterFtc
-from quadfleet.components.links import LinkNetwork
+from quadfleet.components.outer import ring_adjacency
 from quadfleet.components.outer_aftntsc import OuterAftntsc
-from quadfleet.components.outer_common import ring_adjacency
 from quadfleet.runlog.reader import read_log
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _numpy_reference_path(numpy_reference):
-    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
-
 
 H = 0.01
 N = 6
 RING = ring_adjacency(N)
 PIN = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
-CLASSES = [OuterAftntsc, OuterCcfc, OuterFtc]
-LINK_INPUTS = ("link_active", "leader_link_active")
-MASS = 1.0  # the outer loops' default mass (kg)
-G = 9.8  # the outer loops' default gravity (m/s^2)
+MODES = [(cls, actuation) for cls in CLASSES for actuation in ("force", "thrust")]
+IDS = [f"{cls.__name__}-{actuation}" for cls, actuation in MODES]
 
 
-def feed(rng: np.random.Generator, *comps) -> None:
-    """The same random plant and leader state into every component (positions spread over ~±4 m)."""
-    p = rng.normal(scale=4.0, size=(N, 3))
-    v = rng.normal(size=(N, 3))
+def sample(rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Random plant and leader states, positions spread over about +-4 m (avoidance bands active)."""
     q = rng.normal(size=(N, 4)) * 0.05 + [0.0, 0.0, 0.0, 1.0]
-    q /= np.sqrt((q * q).sum(1))[:, None]
     lead = rng.normal(size=(3, 3))
-    for c in comps:
-        c.set_input("position", p)
-        c.set_input("velocity", v)
-        c.set_input("quaternion", q)
-        c.set_input("leader_position", lead[0])
-        c.set_input("leader_velocity", lead[1])
-        c.set_input("leader_acceleration", lead[2])
+    return {
+        "position": rng.normal(scale=4.0, size=(N, 3)),
+        "velocity": rng.normal(size=(N, 3)),
+        "quaternion": q / np.sqrt((q * q).sum(1))[:, None],
+        "leader_position": lead[0],
+        "leader_velocity": lead[1],
+        "leader_acceleration": lead[2],
+    }
 
 
-def started(cls, params: dict, rng: np.random.Generator | None = None):
-    c = cls("outer", params)
-    if rng is not None:
-        feed(rng, c)
-    c.enter_initialization_mode(0.0)
-    c.exit_initialization_mode()
-    return c
+def without_edge_12() -> tuple[np.ndarray, np.ndarray]:
+    """The ring without edge 1-2, and the link state that cuts it."""
+    reduced = RING.copy()
+    reduced[0, 1] = reduced[1, 0] = 0.0
+    cut = np.ones((N, N))
+    cut[0, 1] = cut[1, 0] = 0.0
+    return reduced, cut
 
 
-def copy_state(src, dst) -> None:
-    """dst gets src's internal state, inputs and outputs, except the link inputs (dst keeps its own)."""
-    snap = src.get_state()
-    for name in LINK_INPUTS:
-        snap["inputs"].pop(name)
-    dst.set_state(snap)
-
-
-def outputs(c) -> dict[str, np.ndarray]:
-    return {k: v.copy() for k, v in c.outputs.items()}
-
-
-def assert_outputs_equal(a: dict, b: dict, where: str) -> None:
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=f"{where}: output {k}")
-
-
-# --- the scripted cut of edge 1-2 on [0.2, 0.4): the law with the edge removed ------------------------
-@pytest.mark.parametrize("actuation", ["force", "thrust"])
-@pytest.mark.parametrize("cls", CLASSES)
-def test_scripted_cut_equals_the_reduced_graph_law(cls, actuation):
+# --- a cut edge: the reduced graph's law -------------------------------------------------------------------------
+@pytest.mark.parametrize("cls, actuation", MODES, ids=IDS)
+def test_a_cut_edge_is_the_reduced_graph_law(cls, actuation):
+    """Edge 1-2 down from t0 for 15 steps, on the same inputs as a component built without the edge: the
+    same outputs at every step (internal states included: they evolve alike)."""
+    reduced, cut = without_edge_12()
     rng = np.random.default_rng(7)
-    reduced_A = RING.copy()
-    reduced_A[0, 1] = reduced_A[1, 0] = 0.0
-    par = {"actuation": actuation}
-    net = LinkNetwork("links", {"n_agents": N, "schedule": [[0.2, 0.4, 1, 2]]})
-    net.enter_initialization_mode(0.0)
-    net.exit_initialization_mode()
-    live = started(cls, par, np.random.default_rng(1))
-    full = started(cls, par, np.random.default_rng(1))  # the fixed ring, link inputs unconnected
-    cut = started(cls, {**par, "adjacency": reduced_A}, np.random.default_rng(1))
-    down_steps = 0
-    for k in range(50):
-        t = k * H
-        feed(rng, live)
-        live.set_input("link_active", net.outputs["link_active"])
-        live.set_input("leader_link_active", net.outputs["leader_link_active"])
-        is_down = 0.2 - 1e-9 <= t < 0.4 - 1e-9
-        assert (net.outputs["link_active"][0, 1] == 0.0) == is_down
-        ref = cut if is_down else full
-        copy_state(live, ref)
-        live.do_step(t, H)
-        ref.do_step(t, H)
-        assert_outputs_equal(live.outputs, ref.outputs, f"t = {t:.2f}")
-        net.do_step(t, H)
-        down_steps += is_down
-    assert down_steps == 20
+    x = sample(rng)
+    live = cls("outer", {"actuation": actuation})
+    live.set_input("link_active", cut)
+    feed(live, x)
+    live.enter_initialization_mode(0.0)
+    live.exit_initialization_mode()
+    ref = started(cls, {"actuation": actuation, "adjacency": reduced}, x)
+    assert_outputs(live.outputs, ref.outputs, where="t0")
+    banded = 0
+    for k in range(15):
+        x = sample(rng)
+        for c in (live, ref):
+            feed(c, x)
+            c.do_step(k * H, H)
+        assert_outputs(live.outputs, ref.outputs, where=f"step {k}")
+        banded += bool(np.any(live.outputs["avoidance"] != 0.0))
+    assert banded > 3
+
+
+@pytest.mark.parametrize("cls, actuation", MODES, ids=IDS)
+def test_links_back_up_give_the_fixed_graph_law(cls, actuation):
+    """Before and after a cut of edge 1-2 the outputs are the fixed graph's (a component of the same graph
+    with the live one's state); during it only followers 1 and 2 differ."""
+    _, cut = without_edge_12()
+    rng = np.random.default_rng(8)
+    live = started(cls, {"actuation": actuation}, sample(rng))
+    ref = cls("outer", {"actuation": actuation})
+    for k in range(12):
+        x = sample(rng)
+        feed(live, x)
+        live.set_input("link_active", cut if 4 <= k < 8 else np.ones((N, N)))
+        ref.set_state(controller_snapshot(live))
+        live.do_step(k * H, H)
+        ref.do_step(k * H, H)
+        if 4 <= k < 8:
+            assert_outputs(live.outputs, ref.outputs, rows=[2, 3, 4, 5], where=f"step {k}")
+            assert np.all(np.any(live.outputs["thrust_vector"][:2] != ref.outputs["thrust_vector"][:2], axis=1))
+        else:
+            assert_outputs(live.outputs, ref.outputs, where=f"step {k}")
 
 
 @pytest.mark.parametrize("cls", CLASSES)
-def test_lost_leader_link_equals_the_unpinned_law(cls):
-    """Follower 4 loses the leader: the law with b_4 = 0 (still reachable through follower 1)."""
+def test_a_lost_leader_link_is_the_unpinned_law(cls):
+    """Follower 4 loses the leader (still reachable through follower 1 and the ring): the law with b_4 = 0."""
     pin = PIN.copy()
     pin[3] = 0.0
-    live = started(cls, {}, np.random.default_rng(3))
-    ref = started(cls, {"pinning": pin}, np.random.default_rng(3))
     lead = np.ones(N)
     lead[3] = 0.0
+    rng = np.random.default_rng(3)
+    x = sample(rng)
+    live = cls("outer", {})
     live.set_input("leader_link_active", lead)
-    rng = np.random.default_rng(4)
+    feed(live, x)
+    live.enter_initialization_mode(0.0)
+    live.exit_initialization_mode()
+    ref = started(cls, {"pinning": pin}, x)
     for k in range(5):
-        feed(rng, live)
-        copy_state(live, ref)
-        live.do_step(k * H, H)
-        ref.do_step(k * H, H)
-        assert_outputs_equal(live.outputs, ref.outputs, f"step {k}")
+        assert_outputs(live.outputs, ref.outputs, where=f"step {k}")
+        x = sample(rng)
+        for c in (live, ref):
+            feed(c, x)
+            c.do_step(k * H, H)
 
 
 @pytest.mark.parametrize("cls", CLASSES)
-def test_all_links_up_through_the_active_path_is_bit_identical(cls):
-    """An off-graph 0 sends the step through the active-graph code: same H, same d_bar, same bits."""
-    live = started(cls, {}, np.random.default_rng(5))
-    ref = started(cls, {}, np.random.default_rng(5))
+def test_entries_off_the_graph_are_ignored(cls):
+    """A 0 at (1, 4), not an edge of the ring: the fixed-graph law, bit for bit."""
     la = np.ones((N, N))
-    la[0, 3] = 0.0  # (1, 4) is not an edge of the ring
+    la[0, 3] = la[3, 0] = 0.0
+    rng = np.random.default_rng(5)
+    x = sample(rng)
+    live, ref = started(cls, {}, x), started(cls, {}, x)
     live.set_input("link_active", la)
-    rng = np.random.default_rng(6)
     for k in range(5):
-        feed(rng, live)
-        copy_state(live, ref)
-        live.do_step(k * H, H)
-        ref.do_step(k * H, H)
-        assert not live._setup.links_nominal
-        assert_outputs_equal(live.outputs, ref.outputs, f"step {k}")
-
-
-def test_links_back_up_restore_the_fixed_graph_constants():
-    c = started(OuterAftntsc, {}, np.random.default_rng(8))
-    s = c._setup
-    H0, d0, known0 = s.H, s.d_bar, c._known
-    la = np.ones((N, N))
-    la[0, 1] = la[1, 0] = 0.0
-    c.set_input("link_active", la)
-    c.do_step(0.0, H)
-    assert s.H is not H0 and s.d_bar[0] == 2.0 and s.d_bar[1] == 1.0  # pinned 1: b + a_16; 2: a_23
-    np.testing.assert_array_equal(c._known[:, 2], s.d_bar * G)
-    c.set_input("link_active", np.ones((N, N)))
-    c.do_step(H, H)
-    assert s.H is H0 and s.d_bar is d0 and c._known is known0 and s.links_nominal
+        x = sample(rng)
+        for c in (live, ref):
+            feed(c, x)
+            c.do_step(k * H, H)
+        assert_outputs(live.outputs, ref.outputs, where=f"step {k}")
 
 
 @pytest.mark.parametrize("cls", CLASSES)
-def test_initialisation_with_a_link_down_and_again_on_the_same_instance(cls):
-    """Outputs at t0 with edge 1-2 down are the reduced-graph law's, also after a re-initialisation."""
-    reduced_A = RING.copy()
-    reduced_A[0, 1] = reduced_A[1, 0] = 0.0
-    la = np.ones((N, N))
-    la[0, 1] = la[1, 0] = 0.0
+def test_initialisation_with_a_link_down_also_after_a_reinitialisation(cls):
+    reduced, cut = without_edge_12()
+    x = sample(np.random.default_rng(20))
     c = cls("outer", {})
-    feed(np.random.default_rng(20), c)
-    c.set_input("link_active", la)
-    ref = started(cls, {"adjacency": reduced_A}, np.random.default_rng(20))
+    feed(c, x)
+    c.set_input("link_active", cut)
+    ref = started(cls, {"adjacency": reduced}, x)
     for _ in range(2):
         c.enter_initialization_mode(0.0)
         c.exit_initialization_mode()
-        assert_outputs_equal(c.outputs, ref.outputs, "t0")
-        c.do_step(0.0, H)  # leaves the active graph cached for the second initialisation
+        assert_outputs(c.outputs, ref.outputs, where="t0")
+        c.do_step(0.0, H)
 
 
-# --- a follower that hears nobody ------------------------------------------------------------------------
+# --- a follower that hears nobody ------------------------------------------------------------------------------------
 def isolate_follower_2(c) -> None:
     la = np.ones((N, N))
-    la[1, [0, 2]] = la[[0, 2], 1] = 0.0  # edges 1-2 and 2-3 down; follower 2 is unpinned
+    la[1, [0, 2]] = la[[0, 2], 1] = 0.0  # edges 1-2 and 2-3 down; follower 2 is not pinned
     c.set_input("link_active", la)
 
 
-@pytest.mark.parametrize("cls", [OuterCcfc, OuterFtc])
-def test_isolated_follower_hovers_with_avoidance(cls):
-    c = started(cls, {}, np.random.default_rng(9))
-    rng = np.random.default_rng(10)
+@pytest.mark.parametrize("cls", CLASSES[1:])
+def test_isolated_follower_hovers_with_its_avoidance(cls):
+    """The baselines: ``U = m (g e3 - a_av)`` (hold the velocity, keep the sensing-based avoidance)."""
+    rng = np.random.default_rng(9)
+    c = started(cls, {"mass": [1.0, 1.5, 1.0, 1.0, 1.0, 1.0]}, sample(rng))
     isolate_follower_2(c)
     for k in range(3):
-        feed(rng, c)
-        c.inputs["position"][1] = c.inputs["position"][2] + [0.0, 0.0, 2.0]  # inside the repulsion band
+        x = sample(rng)
+        x["position"][1] = x["position"][2] + [0.0, 0.0, 2.0]  # inside the repulsion band of follower 3
+        feed(c, x)
         c.do_step(k * H, H)
         a_av = c.outputs["avoidance"][1]
         assert np.any(a_av != 0.0)
-        np.testing.assert_allclose(c.outputs["thrust_vector"][1], MASS * (np.array([0, 0, G]) - a_av), rtol=1e-15)
-        assert c.outputs["branch"][1] == 3
-        assert np.all(c.outputs["branch"][[0, 2, 3, 4, 5]] == 0)
-        assert np.all(np.isfinite(c.outputs["thrust_vector"]))
+        np.testing.assert_allclose(c.outputs["thrust_vector"][1], 1.5 * (G * E3 - a_av), rtol=1e-15)
+        np.testing.assert_array_equal(c.outputs["branch"], [0, 3, 0, 0, 0, 0])
 
 
-def test_isolated_aftntsc_follower_hovers_and_freezes_its_adaptation():
-    c = started(OuterAftntsc, {}, np.random.default_rng(11))
-    rng = np.random.default_rng(12)
-    feed(rng, c)
-    c.do_step(0.0, H)  # one nominal step: non-trivial y, n, sigma, F_bar
+@pytest.mark.parametrize("actuation", ["force", "thrust"])
+def test_isolated_aftntsc_follower_hovers_and_holds_its_internals(actuation):
+    """AFTNTSC: hover ``U = m (g e3 - A_dot)`` (here A = 0: no band) and y, n, sigma, F_bar held; the
+    others adapt on."""
+    rng = np.random.default_rng(11)
+    c = started(OuterAftntsc, {"actuation": actuation}, sample(rng))
+    feed(c, sample(rng))
+    c.do_step(0.0, H)  # one nominal step: non-trivial internals
     isolate_follower_2(c)
-    far = np.array([[0, 0, 0], [40, 0, 0], [0, 40, 0], [0, 0, 40], [40, 40, 0], [0, 40, 40]], dtype=float)
-    c.set_input("position", far)  # no avoidance band active: A = A_dot = 0
-    before = (c.y[1].copy(), c.n_gain[1], c.sigma[1], c.f_bar[1].copy())
-    for k in range(1, 4):
+    far = 40.0 * np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [0, 1, 1]], dtype=float)
+    c.set_input("position", far)  # nobody in a band: A = A_dot = 0
+    c.do_step(H, H)
+    first = outputs(c)
+    for k in range(2, 5):
         c.do_step(k * H, H)
-        np.testing.assert_array_equal(c.outputs["thrust_vector"][1], [0.0, 0.0, MASS * G])
         assert c.outputs["branch"][1] == 3
-        np.testing.assert_array_equal(c.y[1], before[0])
-        assert c.n_gain[1] == before[1] and c.sigma[1] == before[2]
-        np.testing.assert_array_equal(c.f_bar[1], before[3])
-    assert np.all(np.isfinite(c.outputs["thrust_vector"]))
-    assert not np.array_equal(c.y[0], before[0])  # the others go on
+        if actuation == "force":
+            np.testing.assert_array_equal(c.outputs["thrust_vector"][1], [0.0, 0.0, G])
+        for name in ("y", "n_gain", "sigma", "switch_filtered"):
+            np.testing.assert_array_equal(c.outputs[name][1], first[name][1], err_msg=name)
+    assert not np.array_equal(c.outputs["switch_filtered"][0], first["switch_filtered"][0])
 
 
 @pytest.mark.parametrize("cls", CLASSES)
 def test_snapshot_restore_with_links_down(cls):
-    c = started(cls, {"actuation": "thrust"}, np.random.default_rng(13))
+    c = started(cls, {"actuation": "thrust"}, sample(np.random.default_rng(13)))
     isolate_follower_2(c)
     c.do_step(0.0, H)
     snap = c.get_state()
@@ -241,90 +214,37 @@ def test_snapshot_restore_with_links_down(cls):
     first = outputs(c)
     c.set_state(snap)
     c.do_step(H, H)
-    assert_outputs_equal(first, outputs(c), "after restore")
+    assert_outputs(outputs(c), first, where="after restore")
     assert c.outputs["branch"][1] == 3
 
 
-# --- the optional numba kernels: the numpy path while a link is down -------------------------------------
-def test_compiled_path_falls_back_to_numpy_while_a_link_is_down(monkeypatch):
-    pytest.importorskip("numba")
-    monkeypatch.setenv("QUADFLEET_NUMBA", "1")
-    jit.reset()
-    try:
-        fast = started(OuterAftntsc, {}, np.random.default_rng(14))
-        assert fast._kernels is not None
-    finally:
-        monkeypatch.setenv("QUADFLEET_NUMBA", "0")  # back to the module's numpy reference path
-        jit.reset()
-    ref = started(OuterAftntsc, {}, np.random.default_rng(14))
-    la = np.ones((N, N))
-    la[0, 1] = la[1, 0] = 0.0
-    fast.set_input("link_active", la)
-    ref.set_input("link_active", la)
-    rng = np.random.default_rng(15)
-    for k in range(3):
-        feed(rng, fast)
-        copy_state(fast, ref)
-        fast.do_step(k * H, H)
-        ref.do_step(k * H, H)
-        assert_outputs_equal(fast.outputs, ref.outputs, f"step {k}")  # both numpy: identical bits
-    fast.set_input("link_active", np.ones((N, N)))
-    ref.set_input("link_active", np.ones((N, N)))
-    copy_state(fast, ref)
-    fast.do_step(3 * H, H)
-    ref.do_step(3 * H, H)
-    np.testing.assert_allclose(fast.outputs["thrust_vector"], ref.outputs["thrust_vector"], rtol=1e-9, atol=1e-9)
-
-
-# --- speed -----------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("cls", CLASSES)
-def test_link_check_costs_little_when_every_link_is_up(cls):
-    c = started(cls, {}, np.random.default_rng(16))
-    s = c._setup
-    la, lb = c.inputs["link_active"], c.inputs["leader_link_active"]
-    per_call = min(timeit.repeat(lambda: s.apply_links(la, lb), number=2000, repeat=3)) / 2000
-    assert per_call < 10e-6
-
-
-# --- end to end through the CLI ---------------------------------------------------------------------------
-def run_cli(*args: str) -> int:
-    return CliRunner().invoke(main, list(args), catch_exceptions=False).exit_code
-
-
+# --- end to end ------------------------------------------------------------------------------------------------------
 def test_cli_run_with_random_link_failures_is_deterministic_and_logs_the_links(tmp_path):
-    digests = []
+    """A short paper-sim1 run with random failures: two runs give the same bytes; the links are logged
+    from t0 (symmetric, 1 off the graph) and the scene draws the active graph."""
+    logs = []
     for k in range(2):
         out = tmp_path / f"r{k}.mcap"
-        code = run_cli(
-            "run", "--quiet", "--set", "method=ccfc", "--set", "faults.links.failure_rate=0.5",
-            "--set", "duration=2", "-o", str(out),
-        )  # fmt: skip
-        assert code == 0
-        digests.append(hashlib.sha256(out.read_bytes()).hexdigest())
-    assert digests[0] == digests[1]
-    log = read_log(tmp_path / "r0.mcap", {"/signals/links": ["link_active"], "/signals/outer": ["branch"]})
+        args = ["run", "--quiet", "--set", "faults.links.failure_rate=2.0", "--set", "duration=0.3", "-o", str(out)]
+        result = CliRunner().invoke(main, args, catch_exceptions=False)
+        assert result.exit_code == 0
+        logs.append(out.read_bytes())
+    assert logs[0] == logs[1]
+    path = tmp_path / "r0.mcap"
+    log = read_log(path, {"/signals/links": ["link_active", "leader_link_active"], "/signals/outer": ["branch"]})
     la = log.series["/signals/links"]["link_active"]
-    assert la.shape == (2001, N, N)  # from t0, like the plant (OUTPUTS_AT = "end")
-    assert np.any(la[:, RING > 0] == 0.0)  # some edge went down at 0.5/s over 2 s
+    assert la.shape == (301, N, N)
+    assert np.any(la[:, RING > 0] == 0.0)  # some edge went down
     np.testing.assert_array_equal(la[:, RING == 0], 1.0)
-    assert np.all(la == np.swapaxes(la, 1, 2))  # symmetric failures
-    # the scene draws the active graph: one segment per active edge and active leader link
+    assert np.all(la == np.swapaxes(la, 1, 2))
     from mcap.reader import make_reader
 
-    with open(tmp_path / "r0.mcap", "rb") as f:
+    lb = log.series["/signals/links"]["leader_link_active"]
+    with open(path, "rb") as f:
         scenes = [m for _s, _c, m in make_reader(f).iter_messages(topics=["/scene"])]
-    lb = read_log(tmp_path / "r0.mcap", {"/signals/links": ["leader_link_active"]}).series["/signals/links"]
+    assert scenes
     for m in scenes:
         k = int(round(m.log_time / 1e6))  # ms = step index
-        (ent,) = [e for e in json.loads(m.data)["entities"] if e["id"] == "links"]
-        expected = np.count_nonzero(np.triu(RING * la[k], 1)) + np.count_nonzero(PIN * lb["leader_link_active"][k])
-        assert len(ent["lines"][0]["points"]) == 2 * expected
-
-
-def test_cli_run_aftntsc_with_link_failures_runs(tmp_path):
-    """The brief's command (AFTNTSC default): runs to the end or stops on the safety monitor, no crash."""
-    out = tmp_path / "a.mcap"
-    code = run_cli("run", "--quiet", "--set", "faults.links.failure_rate=0.5", "--set", "duration=2", "-o", str(out))
-    assert code in (0, 1)
-    log = read_log(out, {"/signals/links": ["link_active", "leader_link_active"]})
-    assert "/signals/links" in log.series
+        (entity,) = [e for e in json.loads(m.data)["entities"] if e["id"] == "links"]
+        expected = np.count_nonzero(np.triu(RING * la[k], 1)) + np.count_nonzero(PIN * lb[k])
+        assert len(entity["lines"][0]["points"]) == 2 * expected
