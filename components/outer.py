@@ -540,7 +540,9 @@ def frame_data(
         zeta=float(p["command_filter_zeta"]),
         filtered=p["command_attitude"] == "filtered",
     )
-    pr, pc = np.nonzero(~np.eye(n, dtype=bool) & keep[:, None])
+    # the safety filter's pairs are the vehicles j senses (w_ji != 0, as the repulsion): every other vehicle for
+    # "all", the graph neighbours for "neighbours" (the per-vehicle layout feeds j nothing else)
+    pr, pc = np.nonzero(weights != 0.0)
     safety = SafetyParams(
         on=bool(p["safety_filter"]) and p["actuation"] == "thrust",
         radius=float(p["safety_radius"]),

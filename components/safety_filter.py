@@ -4,7 +4,8 @@ Why: in actuation ``thrust`` the commanded ``U`` is limited (thrust ``[0.2, 4] m
 has to wait for the attitude loop, so the velocity-level barrier (which starts to act at ``R_c = 3`` m,
 weight 0.0015) cannot stop a pair that closes at 12 m/s: in ``physical`` followers 2 and 3 would cross
 at 0.53 m. The filter is a decentralised control-barrier-function projection of each
-follower's ``U`` *before* the limits, on the braking-distance barrier of every ordered pair (j, i):
+follower's ``U`` *before* the limits, on the braking-distance barrier of every ordered pair (j, i) of a
+follower j and a vehicle i it senses (the repulsion's pairs: every other vehicle, or its graph neighbours):
 
     r = p_j - p_i,  d = |r|,  n = r/d,  v_c = -n^T (v_j - v_i)   (closing speed, > 0 when approaching)
     h = d - R - tau v_c - v_c^2 / (2 a_b)                         (distance left after braking at a_b)
@@ -42,7 +43,7 @@ class SafetyParams(NamedTuple):
     brake: float  # a_b (m/s^2), the relative braking the limited thrust always gives
     latency: float  # tau (s), the attitude latency before a new thrust direction acts
     alpha: float  # CBF rate (1/s)
-    rows: np.ndarray  # int64 ordered pairs (j, i), i != j: the receiver j
+    rows: np.ndarray  # int64 ordered pairs (j, i), i != j, i sensed by j: the receiver j
     cols: np.ndarray  # int64 the other vehicle i
 
 
