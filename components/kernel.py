@@ -33,7 +33,7 @@ numba's on-disk cache keys a compiled function by its own source file only, so a
 against an older version of a function it calls in another file would be reused. The functions of
 this folder are therefore cached in a folder named after a hash of every source file here
 (``$XDG_CACHE_HOME/quadfleet/numba/<hash>``, under ``NUMBA_CACHE_DIR`` if that is set): any change of any
-law compiles everything anew. The first run after an install or a change compiles for 30-60 s.
+law compiles everything anew. The first run after an install or a change compiles for about two minutes.
 """
 
 from __future__ import annotations
@@ -259,6 +259,14 @@ if COMPILED:
             out[j, c] = x[j, c] + rates
 
     @inline_law
+    def copy_array(dst, src):
+        """``dst[...] = src`` for C-contiguous arrays of one size (a slice copy would need numba's runtime)."""
+        a = dst.reshape(dst.size)
+        b = src.reshape(src.size)
+        for i in range(a.size):
+            a[i] = b[i]
+
+    @inline_law
     def fill_normal(rng, out):
         """``out[...] = rng.standard_normal(out.shape)`` without allocating: the same draws, in C order."""
         flat = out.reshape(out.size)
@@ -328,6 +336,10 @@ else:
     def rk4_combine(out: np.ndarray, j, x: np.ndarray, h6: float, k: np.ndarray) -> None:
         """``out[j] = x[j] + h6 (k1 + 2 k2 + 2 k3 + k4)[j]``: the classical RK4 update from four stage rates."""
         out[j] = x[j] + (h6 * k[0, j] + (2.0 * h6) * k[1, j] + (2.0 * h6) * k[2, j] + h6 * k[3, j])
+
+    def copy_array(dst: np.ndarray, src: np.ndarray) -> None:
+        """``dst[...] = src``."""
+        dst[...] = src
 
     def fill_normal(rng: np.random.Generator, out: np.ndarray) -> None:
         """``out[...] = rng.standard_normal(out.shape)`` (``out`` C-contiguous float64)."""

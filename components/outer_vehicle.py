@@ -6,8 +6,8 @@ follower's command from fleet arrays, but follower j's row is meant to use only 
 the paper):
 
 - its own position, velocity and attitude;
-- the positions and velocities of its graph neighbours (``a_ji > 0``: local errors of spec §2.1, the
-  connectivity barrier of spec §4.3 item 6);
+- the positions and velocities of its graph neighbours (``a_ji > 0``: the local formation errors and
+  the connectivity barrier);
 - the leader's p0, v0, v̇0 if it is pinned (``b_j > 0``);
 - for ``repulsion_pairs = "all"`` (sensing-based repulsion) the positions and velocities of every other
   vehicle.

@@ -34,7 +34,7 @@ import numpy as np
 
 from quadfleet.components import dispatch
 from quadfleet.components.interface import Component, ParameterSpec, Variable, var
-from quadfleet.components.kernel import fill_normal, inline_law, law, rows
+from quadfleet.components.kernel import copy_array, fill_normal, inline_law, law, rows
 from quadfleet.components.quaternion import quat_normalized, quat_product
 from quadfleet.components.vec import norm3, put4, quat, scale3, vec3, vec4
 
@@ -83,7 +83,7 @@ def sample_entries(out, truth, sigma: float, noise) -> None:
         for e in rows(0, o.shape[0]):
             o[e] = noisy(x[e], sigma, n[e])
     else:
-        o[:] = x
+        copy_array(o, x)
 
 
 @law
@@ -93,7 +93,7 @@ def sample_attitude(out, truth, sigma: float, noise) -> None:
         for j in rows(0, out.shape[0]):
             put4(out, j, perturb_attitude(vec4(truth, j), scale3(sigma, vec3(noise, j))))
     else:
-        out[:] = truth
+        copy_array(out, truth)
 
 
 class SensorParams(NamedTuple):
@@ -161,15 +161,15 @@ def sensor_point(d: SensorData) -> None:
         sample_entries(s.held_angular_velocity[slot], u.true_angular_velocity, p.rate_noise, s.noise[3])
     elif size > 1:  # hold (with one slot, the slot already holds the last sample)
         last = (k - 1) % size
-        s.held_position[slot][:] = s.held_position[last]
-        s.held_velocity[slot][:] = s.held_velocity[last]
-        s.held_quaternion[slot][:] = s.held_quaternion[last]
-        s.held_angular_velocity[slot][:] = s.held_angular_velocity[last]
+        copy_array(s.held_position[slot], s.held_position[last])
+        copy_array(s.held_velocity[slot], s.held_velocity[last])
+        copy_array(s.held_quaternion[slot], s.held_quaternion[last])
+        copy_array(s.held_angular_velocity[slot], s.held_angular_velocity[last])
     src = max(k - p.delay_steps, 0) % size
-    y.position[:] = s.held_position[src]
-    y.velocity[:] = s.held_velocity[src]
-    y.quaternion[:] = s.held_quaternion[src]
-    y.angular_velocity[:] = s.held_angular_velocity[src]
+    copy_array(y.position, s.held_position[src])
+    copy_array(y.velocity, s.held_velocity[src])
+    copy_array(y.quaternion, s.held_quaternion[src])
+    copy_array(y.angular_velocity, s.held_angular_velocity[src])
 
 
 @law

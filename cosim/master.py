@@ -52,6 +52,13 @@ _UNUSED = (np.zeros(1), np.zeros(1))
 _UNUSED_INT = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
 
 
+#: the most components one compiled time loop takes. numba compiles the loop for the exact types of every
+#: component's data, one unrolled call each, and LLVM's time to optimise it grows much faster than the
+#: count: 4-8 components compile in about a minute, the per-vehicle layout (6 x 2 controllers + views)
+#: did not finish in ten. Beyond this the loop runs in Python over the components' compiled steps.
+COMPILED_LOOP_MAX = 8
+
+
 class Master:
     """Runs a checked :class:`SystemDescription`.
 
@@ -72,8 +79,11 @@ class Master:
         self.t0 = 0.0
         self.k = 0
         comps = [self.components[n] for n in self.order]
-        #: the loop runs compiled: every component has kernel data (and the laws are compiled)
-        self.compiled = kernel.COMPILED and all(c.kernel_data is not None for c in comps)
+        #: the loop runs compiled: every component has kernel data (and the laws are compiled), and there
+        #: are few enough of them (see :data:`COMPILED_LOOP_MAX`)
+        self.compiled = (
+            kernel.COMPILED and all(c.kernel_data is not None for c in comps) and len(comps) <= COMPILED_LOOP_MAX
+        )
         dst, src, idst, isrc = [_UNUSED[0]], [_UNUSED[1]], [_UNUSED_INT[0]], [_UNUSED_INT[1]]
         entries = []
         for index, name in enumerate(self.order):

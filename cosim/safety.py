@@ -17,6 +17,22 @@ MONITOR_SLACK = 1e-12
 MONITOR_TINY = 1e-150
 
 
+#: relative slack of the k-d tree's search radius (the exact test filters what it returns)
+SEARCH_SLACK = 1e-9
+
+
+def close_pairs(p: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(a, b, d2)``: every pair ``a < b`` of rows of ``p`` (N, 3) within ``radius`` (and perhaps a few
+    slightly farther), from scipy's k-d tree, with ``d2 = sum((p_a - p_b)^2)`` computed as the all-pairs
+    test computes it, so that both tests decide alike."""
+    from scipy.spatial import cKDTree  # imported on first use: small fleets never need scipy (start-up)
+
+    pairs = cKDTree(p).query_pairs(radius * (1.0 + SEARCH_SLACK), output_type="ndarray")
+    a, b = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
+    diff = p[a] - p[b]
+    return a, b, np.add.reduce(diff * diff, -1)
+
+
 def _lower(x: float) -> float:
     """``x`` lowered by the monitor's slack: below the exact value of the difference ``x`` was rounded from."""
     return x - MONITOR_SLACK * abs(x) - MONITOR_TINY
@@ -143,9 +159,7 @@ class SafetyMonitor:
             return float("inf")
         self.exact_pair_checks += 1
         if self.use_tree and np.isfinite(p).all():
-            from quadfleet.components import legacy_neighbours as neighbours  # scipy's k-d tree (large fleets)
-
-            a, b, d2 = neighbours.pair_distances2(p, self.search_radius)
+            a, b, d2 = close_pairs(p, self.search_radius)
             inside = d2 < self.pair_limit2
             if inside.any():
                 a, b, d2 = a[inside], b[inside], d2[inside]

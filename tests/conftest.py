@@ -18,12 +18,8 @@ from __future__ import annotations
 import os
 import sys
 
-import pytest
-
 # test helpers (tests/helpers) and shared test modules import by name from this folder
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from quadfleet.components import jit  # noqa: E402
 
 _status = {"code": 0}
 
@@ -38,22 +34,3 @@ def pytest_unconfigure(config):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_status["code"])
-
-
-@pytest.fixture(scope="module")
-def numpy_reference():
-    """Native components built while this is active take the numpy reference path (``QUADFLEET_NUMBA=0``)."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("QUADFLEET_NUMBA", "0")
-        jit.reset()
-        yield
-    jit.reset()
-
-
-@pytest.fixture
-def numpy_path(monkeypatch):
-    """:func:`numpy_reference` for one test: components built in it take the numpy reference path."""
-    monkeypatch.setenv("QUADFLEET_NUMBA", "0")
-    jit.reset()
-    yield
-    jit.reset()

@@ -18,7 +18,6 @@ from click.testing import CliRunner
 from helpers.log_compare import compare_topic, signal_messages, topics
 
 from quadfleet.cli.main import main
-from quadfleet.components import jit
 from quadfleet.components.outer_aftntsc import OuterAftntsc
 from quadfleet.cosim.builder import backend_of, build_system, resolved_scenario
 from quadfleet.cosim.fmu_component import FmuComponent
@@ -105,7 +104,6 @@ def logs(tmp_path_factory):
         out[backend] = result.log_path
     with pytest.MonkeyPatch.context() as mp:  # the default native step path: the numba kernels
         mp.setenv("QUADFLEET_NUMBA", "auto")
-        jit.reset()
         result = run_scenario(load_scenario(None, ["duration=0.5"]), folder / "kernels.mcap", handle_signals=False)
         assert result.status == "completed", result.reason
         out["kernels"] = result.log_path
@@ -113,7 +111,6 @@ def logs(tmp_path_factory):
         result = run_scenario(sc, folder / "fmu3_kernels.mcap", handle_signals=False)
         assert result.status == "completed", result.reason
         out["fmu3_kernels"] = result.log_path
-    jit.reset()
     return out
 
 

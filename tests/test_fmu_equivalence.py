@@ -23,12 +23,6 @@ from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
 from quadfleet.fmus.build import available_components, build_fmu, component_class, role_of
 
-
-@pytest.fixture(scope="module", autouse=True)
-def _numpy_reference_path(numpy_reference):
-    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
-
-
 VERSIONS = [2, 3]
 H = 0.001
 

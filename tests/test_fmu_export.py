@@ -34,12 +34,6 @@ from quadfleet.fmus.build import (
     validate,
 )
 
-
-@pytest.fixture(scope="module", autouse=True)
-def _numpy_reference_path(numpy_reference):
-    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
-
-
 AVAILABLE = available_components()
 CASES = [(c, v) for c in AVAILABLE for v in (2, 3)]
 

@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 from helpers.log_compare import compare_topic, topics
 
-from quadfleet.components.ccfc import OuterCcfc
 from quadfleet.components.fleet_view import FleetView
-from quadfleet.components.ftc import OuterFtc
+from quadfleet.components.outer import ring_adjacency
 from quadfleet.components.outer_aftntsc import OuterAftntsc
-from quadfleet.components.outer_common import ring_adjacency
+from quadfleet.components.outer_ccfc import OuterCcfc
+from quadfleet.components.outer_ftc import OuterFtc
 from quadfleet.components.outer_vehicle import (
     VehicleOuterAftntsc,
     VehicleOuterCcfc,
@@ -37,12 +37,6 @@ from quadfleet.cosim.master import Master
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
 from quadfleet.scenarios.loader import load_scenario
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _numpy_reference_path(numpy_reference):
-    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
-
 
 H = 0.001
 PAIRS = {OuterAftntsc: VehicleOuterAftntsc, OuterCcfc: VehicleOuterCcfc, OuterFtc: VehicleOuterFtc}

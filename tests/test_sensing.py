@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+import quat_numpy as quat_np
 
 from quadfleet.components import quaternion as quat
 from quadfleet.components.interface import Component, ParameterSpec, var
@@ -92,14 +93,14 @@ def test_perturb_attitude_composes_yaws():
 def test_perturb_attitude_is_the_corrected_product_and_a_body_rotation():
     rng = np.random.default_rng(0)
     for _ in range(5):
-        Q = quat.normalize(rng.normal(size=4))
+        Q = quat_np.normalize(rng.normal(size=4))
         theta = rng.normal(size=3) * 0.2
         Qm = values(perturb_attitude(vec_of(Q), vec_of(theta)))
         D = values(rotation_vector_quaternion(vec_of(theta)))
-        np.testing.assert_allclose(Qm, quat.normalize(quat.product(Q, D)), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(Qm, quat_np.normalize(quat_np.product(Q, D)), rtol=0, atol=1e-15)
         # R(Q (x) D) = R(D) R(Q): the measured body axes are the true ones turned by theta
-        np.testing.assert_allclose(quat.rotation(Qm), quat.rotation(D) @ quat.rotation(Q), rtol=0, atol=1e-14)
-        np.testing.assert_allclose(log_map(quat.product(quat.inverse(Q), Qm))[0], theta, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(quat_np.rotation(Qm), quat_np.rotation(D) @ quat_np.rotation(Q), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(log_map(quat_np.product(quat_np.inverse(Q), Qm))[0], theta, rtol=0, atol=1e-13)
 
 
 # --- noise statistics -------------------------------------------------------------------------------------
@@ -119,7 +120,7 @@ def noise_samples():
         for name in ("position", "velocity", "angular_velocity"):
             err[name][k] = s.outputs[name] - truth[name]
         qm[k] = s.outputs["quaternion"]
-        err["quaternion"][k] = log_map(quat.product(quat.inverse(truth["quaternion"]), s.outputs["quaternion"]))
+        err["quaternion"][k] = log_map(quat_np.product(quat_np.inverse(truth["quaternion"]), s.outputs["quaternion"]))
     return err, qm
 
 
