@@ -160,7 +160,7 @@ def attitude_surface(Qe, w_err, a, p: InnerAftntscParams):
     q_dot = vector_part(quat_rate(Qe, w_err))
     core, beta2 = fixed_time_core(vector_part(Qe), q_dot, p.k3, p.k4, p.nu_q)
     a_dot = add3(core, w_err)
-    value, slope = map3(surface_phi, a, p)
+    value, slope = map3(surface_phi, a, (p,))
     return a_dot, beta2, add3(scale3(p.iota2, value), a_dot), slope
 
 
