@@ -74,6 +74,58 @@ def profile(backend: str, seconds: float, overrides: list[str]) -> dict[str, flo
     return out
 
 
+def step_costs(blocks: int, steps: int, overrides: list[str]) -> dict[str, dict[str, float]]:
+    """µs per communication step in each component's do_step and in the whole master step, per backend.
+
+    The three systems (native, every component an FMI 3.0 FMU, every component an FMI 2.0 FMU) are built
+    once and stepped side by side on the master path: ``blocks`` rounds of ``steps`` steps each, the
+    backends interleaved within every round, so a busy machine slows them alike; each figure is the
+    smallest block mean (the least disturbed), the statistic of a noisy shared machine; "components" is
+    the sum of the four components' figures.
+    """
+    systems, masters, spent = {}, {}, {}
+    for backend in BACKENDS:
+        sc = scenario(backend, (blocks * steps + WARM_UP) * 0.001 + 1.0, overrides)
+        system = build_system(sc)
+        spent[backend] = dict.fromkeys(system.order, 0.0)
+        for name in system.order:
+            comp = system.components[name]
+            inner = comp.do_step
+
+            def timed(t, h, _f=inner, _n=name, _s=spent[backend]):
+                t0 = time.perf_counter()
+                _f(t, h)
+                _s[_n] += time.perf_counter() - t0
+
+            comp.do_step = timed
+        systems[backend], masters[backend] = system, Master(system)
+        masters[backend].initialize(0.0)
+        for _ in range(WARM_UP):
+            masters[backend].step()
+    best = {b: {n: float("inf") for n in [*ROLES, "components", "total"]} for b in BACKENDS}
+    try:
+        for _ in range(blocks):
+            for backend in BACKENDS:
+                master, used = masters[backend], spent[backend]
+                for name in used:
+                    used[name] = 0.0
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    master.step()
+                total = (time.perf_counter() - t0) / steps * 1e6
+                per = {n: used[n] / steps * 1e6 for n in ROLES}
+                row = best[backend]
+                for n in ROLES:
+                    row[n] = min(row[n], per[n])
+                row["total"] = min(row["total"], total)
+    finally:
+        for master in masters.values():
+            master.terminate()
+    for row in best.values():
+        row["components"] = sum(row[n] for n in ROLES)
+    return best
+
+
 def cprofile(backend: str, seconds: float, overrides: list[str], top: int = 14) -> None:
     """The Python functions that take the time in a ``backend`` run (cProfile, sorted by own time)."""
     import cProfile
@@ -145,9 +197,22 @@ def main() -> None:
     ap.add_argument("--profile-seconds", type=float, default=5.0, help="simulated seconds profiled per backend")
     ap.add_argument("--libcosim", type=float, default=10.0, help="seconds of the libcosim cross-check (0: skip)")
     ap.add_argument("--rounds", type=int, default=3, help="profile rounds per backend (the best is shown)")
+    ap.add_argument("--blocks", type=int, default=40, help="interleaved blocks of the stepping-cost comparison")
+    ap.add_argument("--block-steps", type=int, default=250, help="steps per block of the stepping-cost comparison")
+    ap.add_argument("--only-costs", action="store_true", help="only the stepping-cost comparison")
     ap.add_argument("--cprofile", default="fmu2", choices=[*BACKENDS, "none"], help="function-level profile of")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
+    if args.only_costs:
+        costs = step_costs(args.blocks, args.block_steps, args.overrides)
+        for b in BACKENDS:
+            print(f"{b:8s} " + " ".join(f"{n} {costs[b][n]:.1f}" for n in [*ROLES, "components", "total"]))
+        for b in BACKENDS[1:]:
+            ratio = costs[b]["components"] / costs["native"]["components"]
+            print(
+                f"{b}: components {ratio:.2f}x native, master step {costs[b]['total'] / costs['native']['total']:.2f}x"
+            )
+        return
 
     walls, logs = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -188,6 +253,19 @@ def main() -> None:
             + ", ".join(f"{r} {overhead[r]:.1f}" for r in ROLES)
             + f"; total {sum(overhead.values()):.1f} µs"
         )
+    print(
+        f"\nstepping cost on the master path (µs per step; {args.blocks} interleaved blocks of {args.block_steps} "
+        "steps, the least disturbed block):"
+    )
+    costs = step_costs(args.blocks, args.block_steps, args.overrides)
+    names = [*ROLES, "components", "total"]
+    print(f"{'':8s} " + " ".join(f"{n:>10s}" for n in names))
+    for b in BACKENDS:
+        print(f"{b:8s} " + " ".join(f"{costs[b][n]:10.1f}" for n in names))
+    for b in BACKENDS[1:]:
+        ratio = costs[b]["components"] / costs["native"]["components"]
+        total = costs[b]["total"] / costs["native"]["total"]
+        print(f"{b}: the four components {ratio:.2f}x native (target <= 1.5x); the whole master step {total:.2f}x")
     if args.cprofile != "none":
         cprofile(args.cprofile, min(args.profile_seconds, 1.0), args.overrides)
     if args.libcosim > 0:

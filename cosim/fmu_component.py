@@ -6,7 +6,9 @@ shape, FMI 3.0 arrays are taken as they are. Inputs and outputs are numpy views 
 buffer per FMI type, so the master writes the inputs straight into the buffer that ``do_step`` passes
 to ONE ``fmi2SetReal`` / ``fmi3SetFloat64`` call (precomputed value-reference array), and ONE
 ``fmi2GetReal`` / ``fmi3GetFloat64`` call writes every output into the arrays the master reads. The
-calls go to the ctypes functions directly (no per-call wrapper objects).
+per-step calls go through untyped ctypes function objects with prebuilt arguments (fmpy's typed ones
+convert every argument on every call); for quadfleet FMUs they keep the GIL (their library takes it
+anyway, ``fmus/native/qf_core.c``).
 
 Parameters are given as a dict like the native component's. FMU parameters are set as given (an
 array whose shape differs from the exported one is broadcast to it: the plant's "one row for every
@@ -17,10 +19,10 @@ so a value the wrapped component rejects fails there, as with the native class, 
 opened.
 
 Extraction: every FMU is unpacked once into quadfleet's extraction cache (:func:`extract_once`, folder
-``extracted/`` of the FMU build cache, one folder per FMU content hash, marked persistent), not into a
-fresh temporary folder per instance: instances of the same FMU share it, and a quadfleet FMU's bundled
-numba kernels keep their compilation cache there, so they load in a fraction of a second from the
-second run on and compute exactly what the native components compute (``fmus/adapter.py``).
+``extracted/`` of the FMU build cache, one folder per FMU content hash), not into a fresh temporary
+folder per instance: instances of the same FMU share it. (A quadfleet FMU's bundled package keeps its
+own persistent copy for its caches, ``fmus/adapter.py``; its components choose their step path as the
+native ones do, so they compute exactly what the native components compute.)
 
 The scheduling attributes ``FEEDTHROUGH`` / ``OUTPUTS_AT`` / ``KIND`` come from the FMU's
 ``resources/quadfleet_fmu.json`` (FMUs from elsewhere: feedthrough from the model structure).
@@ -28,12 +30,14 @@ The scheduling attributes ``FEEDTHROUGH`` / ``OUTPUTS_AT`` / ``KIND`` come from 
 Failures: a status worse than warning becomes :class:`~quadfleet.errors.ComponentError` naming the
 component and the time, with the FMU's log. quadfleet FMUs log a JSON report line with their errors
 (``quadfleet.fmus.adapter``), which is re-raised as the original error type: ScenarioError (naming the
-parameter), DivergenceError (the plant's reason, so the run stops as "diverged"), ComponentError.
+parameter), DivergenceError (the plant's reason, so the run stops as "diverged"; also a non-finite input
+the FMU refused, which only a diverging run produces), ComponentError.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import json
 import os
@@ -50,7 +54,10 @@ import numpy as np
 
 from quadfleet.components.interface import Component, Variable
 from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
-from quadfleet.fmus.adapter import CONFIG_FILE, PERSISTENT_MARK, parse_reports, plain_value
+from quadfleet.fmus.adapter import CONFIG_FILE, parse_reports, plain_value
+
+#: a file of this name in an extraction folder's root lists its files (quadfleet's extraction cache)
+PERSISTENT_MARK = ".quadfleet-persistent"
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 _ELEMENT = re.compile(r"^(?P<base>[A-Za-z_]\w*)\[(?P<index>\d+(?:,\d+)*)\]$")
@@ -197,10 +204,6 @@ class _Buffer:
         self.offsets = np.cumsum([0, *sizes]).tolist()
         self.n_vrs = len(self.vrs)
 
-    def bind(self, function: Any) -> tuple[Any, Any]:
-        """(value-reference pointer, value pointer) typed as ``function``'s ctypes argtypes."""
-        return self.vrs.ctypes.data_as(function.argtypes[1]), self.raw.ctypes.data_as(function.argtypes[3])
-
 
 class FmuComponent(Component):
     """A co-simulation FMU as a Component (see the module docstring).
@@ -208,6 +211,11 @@ class FmuComponent(Component):
     ``FmuComponent(name, fmu_path, parameters)``: ``name`` is the component (and FMU instance) name,
     ``parameters`` a dict like the native component's.
     """
+
+    #: an FMU runs its own code: no kernel data for the compiled step loop (the master steps it from Python)
+    kernel_data = None
+    _kernel_fns = None
+    _entry = None
 
     def __init__(self, name: str, fmu_path: str | Path, parameters: dict[str, Any] | None = None):
         import fmpy
@@ -280,8 +288,7 @@ class FmuComponent(Component):
                 pass
             self._callbacks = callbacks
             self._fmu = fmu
-            # pythonfmu's FMI 2 logger forwards messages (even errors) only with debug logging on
-            self._guard("fmi2Instantiate", 0.0, lambda: fmu.instantiate(callbacks=callbacks, loggingOn=True))
+            self._guard("fmi2Instantiate", 0.0, lambda: fmu.instantiate(callbacks=callbacks, loggingOn=False))
         else:
             fmu = f3.FMU3Slave(
                 guid=md.guid, unzipDirectory=str(self._unzip), modelIdentifier=ident, instanceName=self.name
@@ -294,17 +301,36 @@ class FmuComponent(Component):
             self._guard("fmi3InstantiateCoSimulation", 0.0, lambda: fmu.instantiate(logMessage=on_log3))
         self._fmu = fmu
         self._c = fmu.component
+        # the per-step calls go through fresh, untyped function objects of the same library (``dll[name]``)
+        # with prebuilt ctypes arguments: fmpy's argtypes convert every argument on every call, which costs
+        # more than the FMU's own work for a small step
         dll = fmu.dll
+        if self.config:  # a quadfleet FMU: its library takes the GIL itself, so the calls keep it (PyDLL)
+            dll = ctypes.PyDLL(dll._name, handle=dll._handle)
         if self.fmi_version == 2:
-            self._c_set = {"Real": dll.fmi2SetReal, "Integer": dll.fmi2SetInteger, "Boolean": dll.fmi2SetBoolean}
-            self._c_get = {"Real": dll.fmi2GetReal, "Integer": dll.fmi2GetInteger, "Boolean": dll.fmi2GetBoolean}
-            self._c_step = dll.fmi2DoStep
+            names = {
+                "set": ("fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean"),
+                "get": ("fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean"),
+                "step": "fmi2DoStep",
+            }
         else:
-            self._c_set = {"Real": dll.fmi3SetFloat64, "Integer": dll.fmi3SetInt64, "Boolean": dll.fmi3SetBoolean}
-            self._c_get = {"Real": dll.fmi3GetFloat64, "Integer": dll.fmi3GetInt64, "Boolean": dll.fmi3GetBoolean}
-            self._c_step = dll.fmi3DoStep
+            names = {
+                "set": ("fmi3SetFloat64", "fmi3SetInt64", "fmi3SetBoolean"),
+                "get": ("fmi3GetFloat64", "fmi3GetInt64", "fmi3GetBoolean"),
+                "step": "fmi3DoStep",
+            }
+        self._c_set = dict(zip(("Real", "Integer", "Boolean"), (dll[n] for n in names["set"])))
+        self._c_get = dict(zip(("Real", "Integer", "Boolean"), (dll[n] for n in names["get"])))
+        instance = ctypes.c_void_p(fmu.component)
+        self._t_arg, self._h_arg = ctypes.c_double(), ctypes.c_double()
+        step = dll[names["step"]]
+        if self.fmi_version == 2:
+            self._step_call = functools.partial(step, instance, self._t_arg, self._h_arg, ctypes.c_int(0))
+        else:
             self._step_flags = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
-            self._step_refs = tuple(ctypes.byref(x) for x in self._step_flags)
+            refs = tuple(ctypes.byref(x) for x in self._step_flags)
+            self._step_call = functools.partial(step, instance, self._t_arg, self._h_arg, ctypes.c_bool(False), *refs)
+        self._instance_arg = instance
 
     def _c_types(self, kind: str) -> Any:
         if kind == "Real":
@@ -359,15 +385,22 @@ class FmuComponent(Component):
             )
         self.variables = tuple(variables)
         self._by_name = {v.name: v for v in self.variables}
-        # (ctypes function, instance, vr pointer, count, value pointer, value count) per call
-        c = self._c
-        self._in_calls = [(self._c_set[k], c, *self._ptrs(self._c_set[k], b), k) for k, b in self._in.items()]
-        self._out_calls = [(self._c_get[k], c, *self._ptrs(self._c_get[k], b), k) for k, b in self._out.items()]
+        # (the call with its arguments bound, type) per FMI type: one set of every input, one get of every output
+        self._in_calls = [(self._bound(self._c_set[k], b), k) for k, b in self._in.items()]
+        self._out_calls = [(self._bound(self._c_get[k], b), k) for k, b in self._out.items()]
+        # a communication step: the sets, the doStep, the gets (what each is, for an error message)
+        self._step_calls = [c for c, _ in self._in_calls] + [self._step_call] + [c for c, _ in self._out_calls]
+        self._call_names = {id(c): f"set {k} inputs" for c, k in self._in_calls}
+        self._call_names.update({id(c): f"get {k} outputs" for c, k in self._out_calls})
+        self._call_names[id(self._step_call)] = "doStep"
 
-    @staticmethod
-    def _ptrs(function: Any, buf: _Buffer) -> tuple[Any, int, Any, int]:
-        vr_ptr, val_ptr = buf.bind(function)
-        return vr_ptr, buf.n_vrs, val_ptr, buf.n_values
+    def _bound(self, function: Any, buf: _Buffer) -> Any:
+        """``function(instance, vrs, nvr, values[, nValues])`` with every argument prebuilt."""
+        args = [self._instance_arg, buf.vrs.ctypes.data_as(ctypes.c_void_p), ctypes.c_size_t(buf.n_vrs)]
+        args.append(buf.raw.ctypes.data_as(ctypes.c_void_p))
+        if self.fmi_version == 3:
+            args.append(ctypes.c_size_t(buf.n_values))
+        return functools.partial(function, *args)
 
     def _read_value(self, v: FmuVariable) -> Any:
         """The current value of an FMU variable, read through the FMI get functions (exact doubles)."""
@@ -475,7 +508,6 @@ class FmuComponent(Component):
             self._broken = True
         if status >= 4:
             # fmi2Fatal / fmi3Fatal: no FMI function may be called any more, not even freeInstance
-            # (pythonfmu has already released its Python object; freeing it again corrupts the interpreter)
             self._fatal[0] = True
         label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
         messages = [m for _, _, m in self._log]
@@ -487,6 +519,9 @@ class FmuComponent(Component):
                 raise ScenarioError(r["field"], r.get("value"), r.get("reason", r.get("message", "")))
             if r.get("error") == "DivergenceError":
                 raise DivergenceError(float(r.get("time", t)), r.get("reason", r.get("message", "")))
+            if r.get("error") == "NonFiniteInput":  # NaN/inf reached the component: the run has diverged
+                reason = f"{r.get('reason', r.get('message', ''))} (component {self.name})"
+                raise DivergenceError(float(r.get("time", t)), reason)
             reason = r.get("reason") or f"{r.get('error')}: {r.get('message')}"
             raise ComponentError(self.name, float(r.get("time", t)), f"{reason} (FMU {function} -> {label})")
         tail = " | ".join(m.strip().replace("\n", " ") for m in messages[-3:]) or "no log messages"
@@ -511,16 +546,14 @@ class FmuComponent(Component):
     def _push_inputs(self, t: float) -> None:
         for raw, arr in self._in_copies:
             raw[...] = arr
-        fmi3 = self.fmi_version == 3
-        for fn, c, vr_ptr, n_vrs, val_ptr, n_values, kind in self._in_calls:
-            st = fn(c, vr_ptr, n_vrs, val_ptr, n_values) if fmi3 else fn(c, vr_ptr, n_vrs, val_ptr)
+        for call, kind in self._in_calls:
+            st = call()
             if st > 1:
                 self._raise(f"set {kind} inputs", st, t)
 
     def _pull_outputs(self, t: float) -> None:
-        fmi3 = self.fmi_version == 3
-        for fn, c, vr_ptr, n_vrs, val_ptr, n_values, kind in self._out_calls:
-            st = fn(c, vr_ptr, n_vrs, val_ptr, n_values) if fmi3 else fn(c, vr_ptr, n_vrs, val_ptr)
+        for call, kind in self._out_calls:
+            st = call()
             if st > 1:
                 self._raise(f"get {kind} outputs", st, t)
         for raw, arr in self._out_copies:
@@ -531,22 +564,22 @@ class FmuComponent(Component):
         self._push_inputs(t)
         fmu = self._fmu
         name = "fmi2ExitInitializationMode" if self.fmi_version == 2 else "fmi3ExitInitializationMode"
-        self._guard(name, t, fmu.exitInitializationMode)
-        if self.fmi_version == 3:
-            self._guard("fmi3EnterStepMode", t, fmu.enterStepMode)
+        self._guard(name, t, fmu.exitInitializationMode)  # (FMI 3.0 without event mode: now in Step Mode)
         self._pull_outputs(t)
         self._phase = "stepping"
 
     def do_step(self, t: float, h: float) -> None:
         """One setReal (all inputs), one doStep, one getReal (all outputs); errors name component and t."""
-        self._push_inputs(t)
-        if self.fmi_version == 2:
-            st = self._c_step(self._c, t, h, 0)
-        else:
-            st = self._c_step(self._c, t, h, False, *self._step_refs)
-        if st > 1:
-            self._raise("doStep", st, t)
-        self._pull_outputs(t + h)
+        for raw, arr in self._in_copies:
+            raw[...] = arr
+        self._t_arg.value = t
+        self._h_arg.value = h
+        for call in self._step_calls:
+            st = call()
+            if st > 1:
+                self._raise(self._call_names[id(call)], st, t)
+        for raw, arr in self._out_copies:
+            arr[...] = raw
         self.time = t + h
 
     def _step(self, t: float, h: float) -> None:  # pragma: no cover - do_step is overridden

@@ -44,7 +44,7 @@ import numpy as np
 import quadfleet
 from quadfleet.cosim.system import SystemDescription, parse_endpoint
 from quadfleet.errors import ScenarioError
-from quadfleet.fmus.adapter import BASE_UNITS, scalar_names
+from quadfleet.fmus.adapter import base_unit_attributes, scalar_names
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -103,15 +103,26 @@ def _exact(fmi_type: str, value: Any) -> str:
 
 def _unit(unit: str) -> str:
     """The unit if it has SI base-unit exponents (declared in ``ssd:Units``), else '' (left off)."""
-    return unit if unit and unit in BASE_UNITS else ""
+    return unit if unit and base_unit_attributes(unit) is not None else ""
 
 
-def describe_component(name: str, fmu: Path, params: dict[str, Any], source: str, step_size: float) -> SspComponent:
+def describe_component(
+    name: str,
+    fmu: Path,
+    params: dict[str, Any],
+    source: str,
+    step_size: float,
+    connected: set[str] | None = None,
+) -> SspComponent:
     """The SSP view of component ``name`` run as the FMI 2.0 FMU ``fmu`` with parameter values ``params``.
 
     Connectors: every input, output and parameter scalar of the FMU's model description (read with fmpy,
-    the FMU is not instantiated). Parameter values: ``params[name]`` (the validated values of the native
-    component, which the FMU takes as they are) for every FMU parameter.
+    the FMU is not instantiated), except the scalars of optional inputs (the FMU's config lists them,
+    e.g. the outer loops' ``link_active``) that are not in ``connected`` (the component's connected
+    input scalars; None: all): an unconnected optional input keeps the FMU's start value, which a
+    connector would override (SSP tools start connectors at zero: every link would read as down).
+    Parameter values: ``params[name]`` (the validated values of the native component, which the FMU
+    takes as they are) for every FMU parameter.
     """
     import fmpy
 
@@ -121,12 +132,17 @@ def describe_component(name: str, fmu: Path, params: dict[str, Any], source: str
     if not md.fmiVersion.startswith("2") or md.coSimulation is None:
         raise ScenarioError(f"{name}.fmu", str(fmu), "an SSP 1.0 package needs FMI 2.0 co-simulation FMUs")
     out = SspComponent(name, Path(fmu), source, step_size=step_size)
+    optional = set(_optional_inputs(Path(fmu)))
     for v in variable_table(md):
         if v.causality not in _KINDS:
             continue
         names = scalar_names(v.name, v.shape)
         unit = _unit(v.unit) if v.kind == "Real" else ""
-        out.connectors.extend(Connector(n, _KINDS[v.causality], v.kind, unit) for n in names)
+        if v.causality == "input" and v.name in optional and connected is not None:
+            names_kept = [n for n in names if n in connected]
+        else:
+            names_kept = names
+        out.connectors.extend(Connector(n, _KINDS[v.causality], v.kind, unit) for n in names_kept)
         if v.causality == "parameter":
             value = params[v.name]
             values = [value] if v.kind == "String" else np.asarray(value).reshape(v.shape).ravel().tolist()
@@ -184,9 +200,7 @@ def _units_element(units: list[str]) -> ET.Element:
     root = ET.Element(_q(SSD_NS, "Units"))
     for name in units:
         unit = ET.SubElement(root, _q(SSC_NS, "Unit"), {"name": name})
-        base = BASE_UNITS[name]
-        attrs = {k: (repr(float(v)) if k == "factor" else str(int(v))) for k, v in base.items()}
-        ET.SubElement(unit, _q(SSC_NS, "BaseUnit"), attrs)
+        ET.SubElement(unit, _q(SSC_NS, "BaseUnit"), base_unit_attributes(name))
     return root
 
 
@@ -298,6 +312,7 @@ def write_ssp(
         elif not isinstance(system.components[cname], FleetView):
             raise ScenarioError(f"{cname}.backend", "native", "has no FMI 2.0 FMU to put into the SSP package")
     sources = _source_names({n: fmus[n] for n in names})
+    connections = scalar_connections(system, set(names))
     described = [
         describe_component(
             n,
@@ -305,10 +320,10 @@ def write_ssp(
             system.components[n].params,
             sources[str(Path(fmus[n]).resolve())],
             system.rates.get(n, 1) * system.step,
+            connected={end for _, _, element, end in connections if element == n},
         )
         for n in names
     ]
-    connections = scalar_connections(system, set(names))
     parameter_sources = {c.name: f"resources/{c.name}.ssv" for c in described if c.parameters}
     ssd = ssd_document(system, described, connections, name, description, stop_time, parameter_sources)
     out = Path(path)
@@ -454,9 +469,14 @@ def check_ssp(path: str | Path) -> list[str]:
         for end, count in connected.items():
             if count > 1:
                 problems.append(f"input {'.'.join(end)} is written by {count} connections")
-        unconnected = [(c, k) for c, k in inputs - set(connected) if (c, k.split("[", 1)[0]) not in optional]
-        for missing in sorted(unconnected):
-            problems.append(f"input {'.'.join(missing)} is not connected")
+        for missing in sorted(inputs - set(connected)):
+            # (other tools give every input connector a value, zero for an unconnected one)
+            hint = (
+                " (an optional input: leave its connector out)"
+                if (missing[0], missing[1].split("[", 1)[0]) in optional
+                else ""
+            )
+            problems.append(f"input {'.'.join(missing)} is not connected{hint}")
     return problems
 
 
@@ -494,3 +514,43 @@ def _check_binding(
         elif typed and typed[0] != v.type:
             problems.append(f"{source}: {p.get('name')} is given as {typed[0]}, the FMU's type is {v.type}")
     return problems
+
+
+# --- what fmpy's SSP runner does with a package ---------------------------------------------------------
+def run_like_fmpy_ssp(system: SystemDescription, steps: int, step: float, record: dict[str, list[str]]) -> dict:
+    """Run ``system``'s components with the algorithm of ``fmpy.ssp.simulate_ssp``; return the recording.
+
+    That runner starts every connector at 0.0, initialises each FMU on its own (enter and exit
+    initialisation mode with its start values, no exchange), then per communication point sets every
+    connected input from its connector, steps every component (Jacobi), copies every output to the
+    connectors it feeds, and advances the time by adding the step (``t += h``). So the first step of
+    every component sees 0.0 on each connected input, where quadfleet's Jacobi master (and libcosim)
+    exchange the initial values first: the one difference between an exported system under fmpy.ssp and
+    our Jacobi run (``benchmarks/bench_fmu.py --fmpy-ssp``). ``record``: component -> output names;
+    the result maps ``"<component>.<output>"`` to an array (steps, *shape) of the values after each step.
+    """
+    comps = {name: system.components[name] for name in system.order}
+    links = []
+    for conn in system.connections:
+        src, dst = parse_endpoint(conn.source), parse_endpoint(conn.target)
+        if src.component in comps and dst.component in comps:
+            links.append((src, dst))
+    for comp in comps.values():
+        comp.enter_initialization_mode(0.0)
+        comp.exit_initialization_mode()
+    for _, dst in links:  # the connectors' 0.0, set as the inputs of the first step
+        comps[dst.component].inputs[dst.variable][dst.index] = 0.0
+    rows: dict[str, list] = {f"{c}.{v}": [] for c, names in record.items() for v in names}
+    t = 0.0
+    for _ in range(steps):
+        for comp in comps.values():
+            comp.do_step(t, step)
+        for src, dst in links:
+            comps[dst.component].inputs[dst.variable][dst.index] = comps[src.component].outputs[src.variable][src.index]
+        for key in rows:
+            c, v = key.split(".")
+            rows[key].append(comps[c].outputs[v].copy())
+        t += step
+    for comp in comps.values():
+        comp.terminate()
+    return {k: np.stack(v) for k, v in rows.items()}

@@ -24,11 +24,8 @@ Semantics of its fixed-step algorithm, and the quadfleet equivalent:
   as ``k * 0.001``; the two doubles may differ in the last bit, so the leader's and the disturbances'
   arguments differ by ~1e-19 s: the trajectories agree to round-off, not bit for bit.
 
-Several Python FMUs in one process share one interpreter, and pythonfmu 0.7's FMI 2.0 binaries corrupt
-the heap in their exit-time destructors once several FMUs were loaded (a static ``shared_ptr`` is
-destroyed and then reset again by an ``__attribute__((destructor))``). :func:`run_ssp_subprocess`
-therefore runs libcosim in a child process that writes the recording to an ``.npz`` file and leaves
-with ``os._exit`` after flushing it.
+:func:`run_ssp_subprocess` runs libcosim in a child process (its FMUs then start or join that process's
+Python; a crash of the tool cannot take the caller down), which writes the recording to an ``.npz`` file.
 """
 
 from __future__ import annotations
@@ -151,9 +148,6 @@ def main(argv: list[str] | None = None) -> None:
         np.savez(fh, **result)
         fh.flush()
         os.fsync(fh.fileno())
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)  # skip the FMU libraries' exit-time destructors (module docstring)
 
 
 if __name__ == "__main__":
