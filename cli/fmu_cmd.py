@@ -48,7 +48,7 @@ from quadfleet.components.registry import COMPONENTS
     help="Component to export (repeatable; default: every one that imports): " + ", ".join(COMPONENTS) + ".",
 )
 def export_fmus(out_dir: str, fmi: str, agents: int, actuation: str, components: tuple[str, ...]) -> None:
-    """Export the components as co-simulation FMUs (pythonfmu / pythonfmu3) and validate them with fmpy."""
+    """Export the components as co-simulation FMUs (quadfleet's own FMU library) and validate them with fmpy."""
     from quadfleet.errors import ScenarioError
     from quadfleet.fmus.build import COMPONENTS, build_fmu, unavailable_components, validate
 

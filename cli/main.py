@@ -6,7 +6,6 @@ Exit codes: 0 success, 1 the run diverged or a component failed (the log is fini
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -131,20 +130,8 @@ scenario.add_command(grid)
 
 
 def entry() -> None:
-    """The console script: run the command, then leave without the FMU libraries' exit-time destructors.
+    """The console script: run the command and exit with its code.
 
-    The pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0) binaries sometimes corrupt the heap when the process
-    exits after loading an FMU, even a single one (exit code 134, "corrupted double-linked list";
-    docs/deviations.md); every log is finished by then, so a process that loaded an FMU ends with
-    ``os._exit`` and the command's own exit code.
-    """
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    if {"fmpy.fmi2", "fmpy.fmi3", "quadfleet.cosim.fmu_component"} & sys.modules.keys():
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    sys.exit(code)
+    (quadfleet's FMU library leaves nothing to run at process exit, so a process that loaded FMUs exits
+    normally: docs/fmus.md.)"""
+    main()
