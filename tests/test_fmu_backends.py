@@ -118,11 +118,12 @@ def logs(tmp_path_factory):
 
 
 def test_fmus_run_the_kernels_bit_for_bit_like_native(logs):
-    """Extracted into quadfleet's persistent cache, the FMUs run their bundled kernels: the native log, exactly."""
+    """The FMUs run their bundled laws as the native components do (their sources are kept in a persistent
+    folder, so numba's cache outlives any extraction): the native log, exactly."""
     pytest.importorskip("numba")
     for topic in ("/signals/plant", "/signals/leader", "/signals/outer", "/signals/inner", "/vehicles/2/outer"):
         assert compare_topic(logs["kernels"], logs["fmu3_kernels"], topic).max_abs == 0.0, topic
-    assert compare_topic(logs["kernels"], logs["fmu3"], "/signals/plant").max_abs > 0.0  # numpy FMUs: rounding
+    assert compare_topic(logs["kernels"], logs["fmu3"], "/signals/plant").max_abs == 0.0
 
 
 def test_fmus_match_the_default_kernel_path_to_rounding(logs):
@@ -176,9 +177,9 @@ def test_cli_bad_gain_in_an_fmu_is_bad_input(tmp_path, backend):
     assert not out.exists()  # rejected before the log was opened
 
 
-@pytest.mark.parametrize("backend, status", [("fmu2", "discard"), ("fmu3", "error")])
-def test_failed_fmu_step_stops_the_run_with_a_clear_message(tmp_path, backend, status):
-    """tau < h is only detected when the outer loop steps: the FMU returns an error status from doStep."""
+@pytest.mark.parametrize("backend", ["fmu2", "fmu3"])
+def test_failed_fmu_step_stops_the_run_with_a_clear_message(tmp_path, backend):
+    """tau < h is only detected when the outer loop steps: the FMU returns Error from doStep (FMI 2.0 and 3.0)."""
     out = tmp_path / "failed.mcap"
     res = CliRunner().invoke(
         main,
@@ -188,7 +189,7 @@ def test_failed_fmu_step_stops_the_run_with_a_clear_message(tmp_path, backend, s
     assert res.exit_code == 1
     expected = (
         "stopped: component 'outer' failed at t = 0.000000 s: step h = 0.001 s exceeds the filter time "
-        f"constant tau = 0.0005 s (FMU doStep -> {status})"
+        "constant tau = 0.0005 s (FMU doStep -> error)"
     )
     assert expected in res.output
     events = signal_messages(out, "/events")

@@ -344,13 +344,14 @@ def test_fmu_plant_in_the_master(fmu, opened, scheme):
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_unexpected_failure_is_a_component_error(fmu, opened, version):
-    """An exception inside the FMU (here: stepping before initialisation ended) names component and time."""
+    """A call the FMU refuses (here: stepping before initialisation ended) names component, time and why."""
     f = FmuComponent("plant", fmu("plant", version))
     opened.append(f)
     with pytest.raises(ComponentError) as exc:
-        f.do_step(0.25, H)  # the wrapped plant has no state yet
+        f.do_step(0.25, H)  # still in Initialization Mode
     assert exc.value.component == "plant" and exc.value.time == 0.25
-    assert "AttributeError" in exc.value.reason
+    assert "doStep returned error" in exc.value.reason
+    assert "doStep is not allowed in Initialization Mode" in exc.value.reason
 
 
 def _scenario_or_skip(overrides):

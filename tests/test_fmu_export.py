@@ -104,8 +104,32 @@ def test_plant_layout_blocks():
 
 def test_report_round_trip():
     exc = adapter.ComponentFailure({"error": "ScenarioError", "message": "m", "field": "plant.mass", "value": [1]})
-    assert repr(exc) == str(exc) and str(exc).startswith("ScenarioError: m\n")
-    assert adapter.parse_reports("Fatal py exception: [x]\n" + repr(exc)) == [exc.report]
+    assert str(exc) == "ScenarioError: m"  # the readable line; the report is a line of its own
+    assert adapter.parse_reports("plant: ScenarioError: m\n" + exc.report_line) == [exc.report]
+
+
+@pytest.mark.parametrize(
+    "unit, base",
+    [
+        ("1", {}),
+        ("m", {"m": "1"}),
+        ("N.m", {"kg": "1", "m": "2", "s": "-2"}),
+        ("kg.m2", {"kg": "1", "m": "2"}),
+        ("m/s2", {"m": "1", "s": "-2"}),
+        ("1/(m s)", {"m": "-1", "s": "-1"}),
+        ("s/m2", {"m": "-2", "s": "1"}),
+        ("s/rad2", {"rad": "-2", "s": "1"}),
+        ("1/s2", {"s": "-2"}),
+        ("rad/s", {"rad": "1", "s": "-1"}),
+        ("m^0.5/s", None),  # FMI base-unit exponents are integers
+        ("rad^0.5/s^1.5", None),
+        ("furlong", None),
+    ],
+)
+def test_base_units(unit, base):
+    assert adapter.base_unit_attributes(unit) == base
+    deg = adapter.base_unit_attributes("deg")
+    assert deg["rad"] == "1" and float(deg["factor"]) == np.pi / 180.0
 
 
 # --- export arguments -----------------------------------------------------------------------------------
@@ -151,8 +175,12 @@ def test_build_cache(tmp_path):
         assert "resources/quadfleet/errors.py" in names and "resources/quadfleet_adapter.py" in names
         cfg = json.loads(zf.read("resources/quadfleet_fmu.json"))
         assert cfg["class"] == COMPONENTS["leader"] and cfg["fmi_version"] == 2
-        module = zf.read("resources/slavemodule.txt").decode().strip()
-        assert module.startswith("quadfleet_leader_fmi2_") and f"resources/{module}.py" in names
+        assert {
+            "resources/quadfleet_boot.py",
+            "resources/quadfleet_runtime.json",
+            "binaries/linux64/quadfleet_leader.so",
+        } <= names
+        assert not [n for n in names if n.startswith("sources/")]  # no sources shipped (no buildDescription)
     assert validate(first) == [] and validate(other) == []
 
 
@@ -293,7 +321,6 @@ ISOLATED = textwrap.dedent(
     import shutil
     shutil.rmtree(unzip, ignore_errors=True)
     print(json.dumps(out), flush=True)
-    os._exit(0)  # skip pythonfmu's exit-time double free (docs/deviations.md), as quadfleet's CLI does
     """
 )
 
@@ -381,22 +408,23 @@ def test_prune_cache_keeps_the_newest(tmp_path):
     assert all(p.exists() for p in files[2:]) and other.exists()
 
 
-def test_the_wrapped_component_works_on_the_fmu_buffers(fmu):
-    """Inputs are the FMU's input buffer from instantiation, outputs its output buffer after initialisation
-    (no copy per step); after a reset (re-instantiation) the same holds; values equal the copying path."""
+def test_the_wrapped_component_keeps_its_own_ports_and_follows_the_fmu_buffers(fmu):
+    """The component's port arrays are never rebound (its kernel data holds them): the FMU's input buffer
+    is copied into them before each step and the outputs back after it, in one copy per run of
+    neighbouring ports; the values equal the native component's, also after a reset."""
     from quadfleet.cosim.fmu_component import extract_once
 
     root = extract_once(fmu("inner_aftntsc", 3))
-    host = adapter.ComponentHost(str(root / "resources"), "shared")
+    host = adapter.ComponentHost(str(root / "resources"), "copying")
     host.setup_experiment(0.0)
     host.enter_initialization_mode()
     comp = host.component
     q = host.view(host.layout.by_name["quaternion"])
-    assert np.shares_memory(comp.inputs["quaternion"], q)
-    assert not np.shares_memory(comp.outputs["torque"], host.buffers["Real"])  # until initialisation ends
+    ports = {name: comp.inputs[name] for name in comp.inputs}
+    assert not np.shares_memory(comp.inputs["quaternion"], host.buffers["Real"])
+    n_inputs = len([s for s in host.layout.of_role("input") if s.size])
+    assert len(host._in_copies) < n_inputs  # neighbouring ports: fewer copies than ports
     host.exit_initialization_mode()
-    torque = host.view(host.layout.by_name["torque"])
-    assert np.shares_memory(comp.outputs["torque"], torque) and host._in_copies == host._out_copies == []
     reference = _native("inner_aftntsc")
     reference.enter_initialization_mode(0.0)
     rng = np.random.default_rng(3)
@@ -409,8 +437,12 @@ def test_the_wrapped_component_works_on_the_fmu_buffers(fmu):
         reference.do_step(k * 0.001, 0.001)
         for name in ("torque", "x", "s_gain", "branch"):
             assert np.array_equal(host.view(host.layout.by_name[name]), reference.outputs[name]), (k, name)
-    host.enter_initialization_mode()  # a reset: a new component, shared again
-    assert host.component is not comp and np.shares_memory(host.component.inputs["quaternion"], q)
+    assert all(comp.inputs[name] is ports[name] for name in ports)  # never rebound
+    if comp.kernel_data is not None:  # the arrays the kernels read are the component's ports
+        assert comp.kernel_data.inputs.quaternion is comp.inputs["quaternion"]
+        assert np.array_equal(comp.kernel_data.inputs.quaternion, qk)
+    host.enter_initialization_mode()  # a reset: a new component, copied again
+    assert host.component is not comp and host._in_copies
     host.terminate()
 
 
@@ -420,7 +452,7 @@ def test_extraction_cache_repairs_damage_and_tolerates_read_only(fmu, tmp_path, 
     path = fmu("leader", 3)
     cache = tmp_path / "cache"
     first = fmu_component.extract_once(path, cache)
-    assert (first / adapter.PERSISTENT_MARK).is_file() and (first.stat().st_mode & 0o777) == 0o755
+    assert (first / fmu_component.PERSISTENT_MARK).is_file() and (first.stat().st_mode & 0o777) == 0o755
     config = first / "resources" / adapter.CONFIG_FILE
     config.unlink()  # damaged: a listed file is missing
     again = fmu_component.extract_once(path, cache)

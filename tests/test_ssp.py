@@ -214,3 +214,39 @@ def test_cli_export_ssp(tmp_path):
     assert not (tmp_path / "pv.ssp").exists()
     bad = CliRunner().invoke(main, ["export-ssp", "--set", "outer.k1=-1", "-o", str(tmp_path / "k.ssp")])
     assert bad.exit_code == 2 and "outer.k1 = -1.0: must be >= 0.0" in bad.output
+
+
+def test_fmpy_ssp_runs_the_package_as_its_algorithm_says(tmp_path):
+    """fmpy's SSP runner on the exported package = its algorithm on the native components, to the bit.
+
+    No connector is left for the optional link inputs (fmpy would start it at 0.0: every link down); what
+    remains against our Jacobi run is fmpy's start with 0.0 on every connected input
+    (``ssp.run_like_fmpy_ssp``; 5.2e-5 m at t = 10 s, ``benchmarks/bench_fmu.py --fmpy-ssp 10``).
+    """
+    from fmpy.ssp.simulation import simulate_ssp
+
+    from quadfleet.cosim.builder import build_system
+    from quadfleet.cosim.master import Master
+    from quadfleet.cosim.ssp import run_like_fmpy_ssp, scenario_fmus, write_ssp
+
+    steps = 200
+    sc = load_scenario(None, [f"duration={steps * 0.001}", "timing.scheme=jacobi"])
+    system, fmus = scenario_fmus(sc)
+    path = write_ssp(system, fmus, tmp_path / "fmpy.ssp", "fmpy")
+    names = {(e.name, c.name) for e in read_ssd(str(path)).system.elements for c in e.connectors}
+    assert not [n for n in names if "link_active" in n[1]]
+    assert check_ssp(path) == []
+    res = simulate_ssp(str(path), stop_time=steps * 0.001, step_size=0.001)
+    fmpy_p = np.stack([res[f"plant.position[{i},{j}]"] for i in range(1, N + 1) for j in (1, 2, 3)], axis=1)
+    fmpy_p = fmpy_p.reshape(-1, N, 3)[:steps]
+    same = run_like_fmpy_ssp(build_system(sc), steps, 0.001, {"plant": ["position"]})["plant.position"]
+    assert np.array_equal(fmpy_p, same)
+    master = Master(build_system(sc))
+    master.initialize(0.0)
+    ours = []
+    for _ in range(steps):
+        master.step()
+        ours.append(master.system.components["plant"].outputs["position"].copy())
+    master.terminate()
+    gap = np.abs(np.array(ours) - same).max()
+    assert 1e-6 < gap < 0.1  # fmpy's zero start only (every link down, before: metres within a second)
