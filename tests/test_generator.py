@@ -8,7 +8,7 @@ import tomllib
 from click.testing import CliRunner
 
 from quadfleet.cli.main import main
-from quadfleet.components.leader import leader_reference
+from quadfleet.components.leader import leader_state
 from quadfleet.cosim.builder import build_system
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
@@ -104,7 +104,7 @@ def test_layout(n):
     D = np.array(sc["formation"]["offsets"])
     np.testing.assert_allclose(D.mean(axis=0), 0.0, atol=1e-12)  # centred on the leader
     p = np.array(sc["fleet"]["initial_position"])
-    p0 = leader_reference(
+    p0 = leader_state(
         0.0, *(np.array(sc["leader"][k]) for k in ("origin", "velocity", "sine_amplitude", "sine_frequency"))
     )[0]
     assert np.sqrt(np.sum((p - p0 - D) ** 2, axis=1)).max() <= 1.0  # perturbation radius

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from quadfleet.components.interface import Component, ParameterSpec, var
-from quadfleet.cosim import master as master_module
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.system import Connection, SystemDescription, check_system
 from quadfleet.errors import ComponentError, ConnectionError_
@@ -106,7 +105,7 @@ def test_multirate_schedule():
     stepped = [m.step() for _ in range(7)]
     assert [("ctrl" in s) for s in stepped] == [True, False, False, True, False, False, True]
     assert all("plant" in s for s in stepped)
-    assert m.last_step["ctrl"] == pytest.approx((0.6, 0.3))
+    assert m.last_step("ctrl") == pytest.approx((0.6, 0.3))
     assert int(system.components["plant"].outputs["calls"]) == 7
     # command held for three plant steps: x after 3 steps = 1 - 3*0.1*1
     m2 = Master(toy("gauss-seidel", rates={"ctrl": 3}))
@@ -121,7 +120,7 @@ def test_plant_multirate_step_size():
     m = Master(system)
     m.initialize(0.0)
     m.step()
-    assert m.last_step["plant"] == pytest.approx((0.0, 0.2))
+    assert m.last_step("plant") == pytest.approx((0.0, 0.2))
 
 
 @pytest.mark.parametrize(
@@ -230,29 +229,52 @@ def test_optional_input_may_stay_unconnected():
         check_system(SystemDescription(comps, [Connection("ctrl.u", "plant.u")], step=0.1, order=["plant", "ctrl"]))
 
 
-# --- the planned step path (issue 6) against the plain algorithm ---------------------------------------
+# --- the master against a plain reading of its semantics ---------------------------------------------
 
 
-class PlainMaster(Master):
-    """The step of the master before the copy plans: due list, np.copyto per connection, one call each."""
+class PlainMaster:
+    """The master algorithm written plainly from its definition, as an oracle: at point k the due
+    components (k % rate == 0) copy their connected inputs (Gauss-Seidel: each just before it steps;
+    Jacobi: all before any steps) and step over [t_k, t_k + rate h]. Initialisation: components without
+    feedthrough exit first, then the others in order, each after copying its inputs."""
 
-    def _plain_inputs(self, name):
-        for dst, src, _same in self.transfers[name]:
-            np.copyto(dst, src)
+    def __init__(self, system: SystemDescription):
+        self.system = system
+        self.pairs = check_system(system)
+        self.comps = system.components
+        self.order = list(system.order)
+        self.rates = {n: int(system.rates.get(n, 1)) for n in self.order}
+        self.h = float(system.step)
+        self.k = 0
 
-    def step(self):
-        k = self.k
-        t = self.t0 + k * self.h
+    def _copy_inputs(self, name: str) -> None:
+        for src, dst in self.pairs:
+            if dst.component == name:
+                value = self.comps[src.component].outputs[src.variable][src.index]
+                self.comps[name].inputs[dst.variable][dst.index] = value
+
+    def initialize(self, t0: float = 0.0) -> None:
+        for name in self.order:
+            self.comps[name].enter_initialization_mode(t0)
+        first = [n for n in self.order if not getattr(self.comps[n], "FEEDTHROUGH", True)]
+        for name in first + [n for n in self.order if n not in first]:
+            self._copy_inputs(name)
+            self.comps[name].exit_initialization_mode()
+
+    @property
+    def time(self) -> float:
+        return self.k * self.h
+
+    def step(self) -> list[str]:
+        k, t = self.k, self.k * self.h
         due = [n for n in self.order if k % self.rates[n] == 0]
-        if self._jacobi:
+        if self.system.scheme == "jacobi":
             for name in due:
-                self._plain_inputs(name)
-            for name in due:
-                self._step_component(name, t, self.rates[name] * self.h)
-        else:
-            for name in due:
-                self._plain_inputs(name)
-                self._step_component(name, t, self.rates[name] * self.h)
+                self._copy_inputs(name)
+        for name in due:
+            if self.system.scheme != "jacobi":
+                self._copy_inputs(name)
+            self.comps[name].do_step(t, self.rates[name] * self.h)
         self.k = k + 1
         return due
 
@@ -284,7 +306,7 @@ class Mixer(Component):
     def _declare(self):
         return [
             var("x", "input", (), "m", "measured"),
-            var("n", "input", (), "1", "counter"),
+            var("n", "input", (), "1", "counter", dtype="int64"),
             var("r", "input", (2,), "m", "two entries of the counter's row"),
             var("u", "output", (), "m/s", "command"),
         ]
@@ -307,7 +329,7 @@ def three_component_system(scheme, rates, order=("ctrl", "plant", "counter")):
     }
     conns = [
         Connection("plant.x", "ctrl.x"),
-        Connection("counter.n", "ctrl.n"),  # int64 -> float64: np.copyto's cast
+        Connection("counter.n", "ctrl.n"),  # an int64 connection
         Connection("counter.row[1:3]", "ctrl.r"),
         Connection("ctrl.u", "plant.u"),
         Connection("plant.x", "counter.level"),
@@ -330,33 +352,29 @@ def snapshot_bytes(system):
         ({"plant": 2, "counter": 5}, ("counter", "plant", "ctrl")),
     ],
 )
-@pytest.mark.parametrize("table_max", [4096, 1])  # tabulated schedule, and computed point by point
-def test_planned_step_equals_the_plain_algorithm(scheme, rates, order, table_max, monkeypatch):
-    monkeypatch.setattr(master_module, "SCHEDULE_TABLE_MAX", table_max)
+def test_the_master_equals_the_plain_algorithm(scheme, rates, order):
     fast_sys, plain_sys = three_component_system(scheme, rates, order), three_component_system(scheme, rates, order)
     fast, plain = Master(fast_sys), PlainMaster(plain_sys)
-    assert (fast._table is None) == (table_max == 1 and fast._period > 1)
     fast.initialize(0.0)
     plain.initialize(0.0)
     assert snapshot_bytes(fast_sys) == snapshot_bytes(plain_sys)
     for _ in range(47):
         assert fast.step() == plain.step()
         assert snapshot_bytes(fast_sys) == snapshot_bytes(plain_sys)  # every input and output, bit for bit
-        assert fast.last_step == plain.last_step and fast.time == plain.time
+        assert fast.time == plain.time
     r = int(rates.get("counter", 1))
     assert int(fast_sys.components["counter"].outputs["n"]) == (47 + r - 1) // r  # due at k = 0, r, 2 r, ...
 
 
-def test_a_cast_numpy_refuses_still_fails_at_initialisation():
+def test_a_connection_between_value_types_is_refused_before_the_run():
     class IntIn(Gain):
         def _declare(self):
             return [var("x", "input", (), "m", "measured", dtype="int64"), var("u", "output", (), "m/s", "command")]
 
     comps = {"plant": Integrator("plant"), "ctrl": IntIn("ctrl")}
     conns = [Connection("plant.x", "ctrl.x"), Connection("ctrl.u", "plant.u")]
-    m = Master(SystemDescription(comps, conns, step=0.1, order=["ctrl", "plant"]))
-    with pytest.raises(ComponentError, match=r"component 'ctrl'.*initialisation failed: .*Cannot cast"):
-        m.initialize()
+    with pytest.raises(ConnectionError_, match=r"plant.x -> ctrl.x: float64 into int64"):
+        Master(SystemDescription(comps, conns, step=0.1, order=["ctrl", "plant"]))
 
 
 def test_the_step_calls_the_components_current_do_step():
