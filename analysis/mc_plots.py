@@ -41,7 +41,7 @@ COMPONENTS: tuple[tuple[int, str, str, str, int], ...] = (
     (15, "q3_error", r"$\tilde q_3$", "attitude", 2),
     (16, "eta_error", r"$\tilde\eta$", "attitude", 3),
 )
-DEFAULT_ATTITUDE_ZOOM = 3.0  # s: the attitude converges within about 0.5 s (spec §8 item 2)
+DEFAULT_ATTITUDE_ZOOM = 3.0  # s: the attitude converges within about 0.5 s
 OVERLAY_POINTS = 1500  # per line after the envelope reduction (many runs share a panel)
 
 

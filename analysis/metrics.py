@@ -1,4 +1,4 @@
-"""The paper's performance metrics as pure functions of whole time series (spec §6).
+"""The paper's performance metrics as pure functions of whole time series (docs/reproduction.md).
 
 Every function takes the sample times ``t`` (T,) in s and fleet arrays whose first axis is time and
 second the follower, vectorised over the whole series (no per-sample Python loops). Followers, pairs
@@ -66,7 +66,7 @@ def settling(
     interpolate: bool = True,
     hold: float = 0.0,
 ) -> Settling:
-    """ "Enters and stays" time T(δ) = inf{t ∈ [t0, T_w] : E(τ) ≤ δ for all τ ∈ [t, T_w]} (spec §6.1),
+    """ "Enters and stays" time T(δ) = inf{t ∈ [t0, T_w] : E(τ) ≤ δ for all τ ∈ [t, T_w]},
     counted only if E stays within δ for at least ``hold`` seconds before the window ends.
 
     ``err`` is E(t) (T,) or the per-follower errors (T, N) (then E = max over followers). The window
@@ -319,7 +319,7 @@ def population_statistics(values: Iterable[float | None]) -> PopulationStatistic
     """x̄ = Σx/n and s² = Σ(x − x̄)²/n (population variance, numpy ddof=0), min and max.
 
     ``None``, NaN and infinite entries (runs that never converged) are failures: counted, not
-    averaged (spec §6.1, §6.3). With no valid value the statistics are NaN.
+    averaged. With no valid value the statistics are NaN.
 
     Equal values give exactly x̄ = x and s² = 0 (the rounded mean of twenty 4.7 s is 4.700000000000001,
     whose plain two-pass variance is 7.9e-31). Otherwise the corrected two-pass formula around the

@@ -1,11 +1,11 @@
 """The Monte Carlo study of the paper's Simulation II (Table 1): runs, executors, summary tables.
 
-A study flies R perturbed initial states (``analysis.sampling``, spec §6.4: one seeded generator, the
+A study flies R perturbed initial states (``analysis.sampling``: one seeded generator, the
 same draws for every method) with each of the chosen methods, one simulation per task; run r also gets
 its own scenario seed (:func:`run_seed`), so random fault models (link failures, sensor noise) draw a
 new realisation per run, the same for every method. It reports per
 method the Remark 6 statistics of the formation convergence time T_c(δ) (mean, population variance with
-division by n, min, max) and the failures (spec §6.1, §6.3).
+division by n, min, max) and the failures.
 
 - **One task per run.** :func:`execute_run` runs one scenario (``cosim.runner.run_scenario``), then
   measures it from its MCAP log through the analysis library (``runseries.load_run`` and
@@ -25,7 +25,7 @@ division by n, min, max) and the failures (spec §6.1, §6.3).
   tables are identical whatever the executor and the number of workers. Everything that depends on the
   execution (wall times, executor, worker count) is kept apart, under ``execution`` in the JSON summary.
 - **Outcomes.** ``settled`` (T_c found), ``not_settled`` (the run completed but max_j ‖ξ_j‖ is still
-  above δ at the end of the window: a failure for the mean, spec §6.1, reported separately) and
+  above δ at the end of the window: a failure for the mean, reported separately) and
   ``failed`` (the run did not complete, raised, or its log could not be analysed). Table 1's
   ``failures`` = ``not_settled`` + ``failed_runs``; ``n`` counts the settled runs the statistics use.
 
@@ -70,7 +70,7 @@ from quadfleet.seeds import seed_stream
 
 DEFAULT_METHODS = ("aftntsc", "ftc", "ccfc")
 DEFAULT_RUNS = 20
-#: T_c is also reported at these thresholds (spec §6.1: "report also 0.05 and 0.2 m")
+#: T_c is also reported at these thresholds
 DEFAULT_EXTRA_THRESHOLDS = (0.05, 0.2)
 LOCAL = "local"
 #: the paper's Table 1 (mean convergence time s, variance s²), quoted beside the measured table
@@ -392,7 +392,7 @@ def failed_record(task: RunTask, reason: str, status: str = "error") -> dict[str
 
 
 def classify(rec: dict[str, Any]) -> str:
-    """``settled``, ``not_settled`` (completed, never within δ in the window) or ``failed`` (spec §6.1)."""
+    """``settled``, ``not_settled`` (completed, never within δ in the window) or ``failed``."""
     if rec.get("status") == NOT_RUN:
         return NOT_RUN
     if rec.get("status") != "completed" or rec.get("analysis_error"):

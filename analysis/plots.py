@@ -36,7 +36,7 @@ from quadfleet.runlog.reader import SIGNALS_INNER, SIGNALS_OUTER
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-#: controller internals the figures use when a log has them (spec §8 items 6–7)
+#: controller internals the figures use when a log has them (adaptive gains, sliding variables, y and a)
 PLOT_FIELDS: dict[str, tuple[str, ...]] = {
     SIGNALS_OUTER: ("n_gain", "rho", "y"),
     SIGNALS_INNER: ("s_gain", "x", "a"),

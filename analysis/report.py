@@ -1,6 +1,6 @@
 """The ``quadfleet analyze`` report: every metric of one run log as a JSON-ready dict, and as a table.
 
-Definitions (spec §6): formation convergence time T_c(δ) of E(t) = max_j ‖p_j − p0 − D_j‖ ("enters
+Definitions (docs/reproduction.md): formation convergence time T_c(δ) of E(t) = max_j ‖p_j − p0 − D_j‖ ("enters
 and stays" within the window, default δ = 0.1 m, T_w = 15 s: before the first obstacle), the attitude
 convergence time T_q of max_j ‖q̃_j‖ (q̃ the vector part of the inner loop's ``attitude_error``,
 threshold 0.01), their maximum; the minimum separation over all follower pairs and the minimum
@@ -31,7 +31,7 @@ import numpy as np
 from quadfleet.analysis import metrics
 from quadfleet.analysis.runseries import RunSeries, load_run
 
-DEFAULT_THRESHOLD = 0.1  # m, spec §6.1
+DEFAULT_THRESHOLD = 0.1  # m: well above the sliding-mode residual, a tenth of the obstacle margin
 DEFAULT_WINDOW = 15.0  # s, before the first avoidance activation at 16.8 s
 DEFAULT_ATTITUDE_THRESHOLD = 0.01  # ‖q̃‖, about 1.15°
 DEFAULT_RESIDUAL_SPAN = 5.0  # s

@@ -1,4 +1,4 @@
-"""Simulation II initial states (spec §6.4): the seeded draws every method of a Monte Carlo study shares.
+"""Simulation II initial states: the seeded draws every method of a Monte Carlo study shares.
 
 Per run and follower j:
 
@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-#: half width of the uniform position perturbation per axis (m), spec §6.4
+#: half width of the uniform position perturbation per axis (m), the paper's ±0.5 m
 POSITION_HALF_WIDTH = 0.5
-#: half width of the uniform draw of each quaternion vector component, spec §6.4
+#: half width of the uniform draw of each quaternion vector component: η ∈ [√(2/3), 1] as printed
 VECTOR_HALF_WIDTH = 1.0 / 3.0
 GENERATOR = "numpy.random.Generator(PCG64(seed))"
 DRAW_ORDER = (
@@ -38,7 +38,7 @@ DRAW_ORDER = (
 
 
 def quaternion_from_vector_part(v: np.ndarray) -> np.ndarray:
-    """[q1 q2 q3 η] with η = √(1 − ‖q‖²) ≥ 0 for vector parts ``v`` (..., 3) of norm ≤ 1 (spec §6.4)."""
+    """[q1 q2 q3 η] with η = √(1 − ‖q‖²) ≥ 0 for vector parts ``v`` (..., 3) of norm ≤ 1."""
     v = np.asarray(v, dtype=float)
     s = (v * v).sum(axis=-1)
     if np.any(s > 1.0):

@@ -1,14 +1,14 @@
 """Generated scenarios for N followers: a lattice formation, a sparse graph, obstacles along the path.
 
 ``grid_scenario(N)`` builds a complete scenario dict (the structure of the built-in ``paper-sim1``, which
-supplies every value not listed here) for scaling studies (issue 6, docs/scaling.md):
+supplies every value not listed here) for scaling studies (docs/scaling.md):
 
 - **formation offsets** ``D_j`` on a near-cubic 3-D lattice of ``spacing`` m (default 4 m, outside the
   (1.5, 3) m repulsion band, so that the converged formation has no active repulsion pair), one lattice
   axis along the leader's velocity, centred on the leader;
 - **communication graph**: each follower linked to its lattice neighbours (6-neighbourhood, degree <= 6,
-  O(N) edges). Slots are filled layer by layer, so the occupied set is always connected (spec §1.4 needs
-  every follower reachable from the leader);
+  O(N) edges). Slots are filled layer by layer, so the occupied set is always connected (the outer loops
+  need every follower reachable from the leader);
 - **pinned followers** (``b_j = 1``): a few, spread over the lattice by farthest-point sampling;
 - **initial positions**: the lattice slots ``p0(0) + D_j`` plus a seeded perturbation drawn uniformly in a
   ball of radius ``perturbation`` <= (spacing - R_d)/2, so no two followers start inside the repulsion
@@ -111,7 +111,7 @@ def path_distances(centers: np.ndarray, offsets: np.ndarray, origin: np.ndarray,
 
 
 def _sine_bound(leader: dict) -> float:
-    """Largest distance of the leader's path from its straight line: |sine_amplitude| (spec §1.4)."""
+    """Largest distance of the leader's path from its straight line: |sine_amplitude|."""
     a = np.asarray(leader["sine_amplitude"], dtype=float)
     return float(np.sqrt(a @ a))
 
