@@ -119,7 +119,7 @@ def test_leader_fmu_matches_native_and_the_formula(fmu, opened, version):
         f.do_step(k * H, H)
         n.do_step(k * H, H)
         assert _max_diff(f, n) <= 1e-12
-    t = 200 * H  # p0 = origin + v t + a sin(w t) (spec §1.4), v = [0, 2.5, 0.5] by default
+    t = 200 * H  # p0 = origin + v t + a sin(w t), v = [0, 2.5, 0.5] by default
     expected = (
         np.array([1.0, 2.0, 3.0])
         + np.array([0.0, 2.5, 0.5]) * t

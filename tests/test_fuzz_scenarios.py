@@ -1,4 +1,4 @@
-"""Property-based hardening of the scenario path (issue 7, item 6): mutated scenario files never crash.
+"""Property-based hardening of the scenario path (docs/faults.md, "Hardening"): mutated scenario files never crash.
 
 Hypothesis starts from the built-in ``paper-sim1`` TOML, mutates it (deletes keys, changes types, puts
 random numbers, strings, arrays and tables into random fields, adds unknown keys, breaks the TOML

@@ -1,4 +1,4 @@
-"""A run killed with SIGKILL leaves a log that ``quadfleet analyze`` still reads (issue 7, item 6).
+"""A run killed with SIGKILL leaves a log that ``quadfleet analyze`` still reads (docs/faults.md, "Hardening").
 
 ``python -m quadfleet.cli run --set duration=60 -q -o X`` runs in a subprocess; once the log has grown
 past a few chunks the test waits a seeded random delay and sends SIGKILL (no handler can run: the file

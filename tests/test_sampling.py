@@ -1,4 +1,4 @@
-"""Simulation II sampling (spec §6.4): bounds, unit quaternions, the documented draw order, seeds, and the
+"""Simulation II sampling (analysis/sampling.py): bounds, unit quaternions, the documented draw order, seeds, and the
 same initial states for every method of a study."""
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Compare two run logs message by message: the check behind "same log" claims (backends, layouts).
 
 :func:`signal_messages` decodes every message of a ``/signals/<component>`` (or ``/vehicles/...``) topic of
-an MCAP log written by ``cosim.mcap_log`` (CDR with a ``ros2msg`` schema, or JSON from older writers; one
+an MCAP log written by ``runlog.recorder`` (CDR with a ``ros2msg`` schema, or JSON from older writers; one
 message per logged communication point, field ``t``) with the reference ``mcap`` reader;
 :func:`compare_topic` returns the largest absolute difference between two logs' messages field by field
 (times included), after checking that both have the same messages with the same fields and shapes.

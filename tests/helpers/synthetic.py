@@ -107,7 +107,7 @@ DEMO_A, DEMO_B = 0.5, 0.5
 
 
 def fixed_time_decay(t: np.ndarray, x0: float, a: float = DEMO_A, b: float = DEMO_B) -> np.ndarray:
-    """Closed-form solution of ẋ = −a x^{3/2} − b x^{1/2}, x(0) = x0 ≥ 0 (p = 3/2, q = 1/2 in spec §2.2):
+    """Closed-form solution of ẋ = −a x^{3/2} − b x^{1/2}, x(0) = x0 ≥ 0 (exponents p = 3/2, q = 1/2):
 
     √x(t) = √(b/a) tan(θ0 − ½√(ab) t) with θ0 = atan(√(a x0/b)), and x = 0 from T(x0) = 2θ0/√(ab) on.
     """
