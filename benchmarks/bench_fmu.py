@@ -3,7 +3,7 @@
 For each backend (every component: plant, leader, outer and inner loop) the benchmark
 
 1. runs the scenario as ``quadfleet run`` does (``cosim.runner.run_scenario``: master, MCAP log,
-   safety monitor) and reports the wall time, its ratio to native (issue 5 targets: FMI 3 within 4x,
+   safety monitor) and reports the wall time, its ratio to native (targets: FMI 3 within 4x,
    FMI 2 within 10x) and the largest difference of the logged plant states from the native log;
 2. profiles one stretch of the loop without the log (``--profile-seconds``): time inside each
    component's ``do_step``; for an FMU the native component's own time is subtracted, the rest is the

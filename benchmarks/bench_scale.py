@@ -1,4 +1,4 @@
-"""Cost against fleet size N: generated lattice scenarios, whole runs and the pairwise kernels (issue 6).
+"""Cost against fleet size N: generated lattice scenarios, whole runs and the pairwise kernels.
 
 Run: python benchmarks/bench_scale.py [--sizes 6 24 96 384] [--seconds 2] [--repeat 3] [--json FILE]
      python benchmarks/bench_scale.py --plot before=A.json after=B.json --png docs/scaling.png

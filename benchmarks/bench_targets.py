@@ -1,4 +1,4 @@
-"""The speed and memory targets of issue 6, measured side by side in one session and printed as a table.
+"""The project's speed and memory targets, measured side by side in one invocation and printed as a table.
 
 Run: python benchmarks/bench_targets.py [--rounds 1] [--skip fmi3,table1] [-o DIR]
 
@@ -14,7 +14,7 @@ is the child's maximum resident set size (``getrusage``). Rows:
   system, log, one step, finished log) — an upper bound;
 * peak memory of the ``paper-sim1`` run.
 
-A warm-up run first loads the numba kernels' caches (and builds and unpacks the FMUs). With
+A warm-up run first loads the compiled laws' cache (and builds and unpacks the FMUs). With
 ``--rounds N`` each row is the fastest of N runs.
 """
 

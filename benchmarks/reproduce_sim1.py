@@ -3,8 +3,8 @@
 Run: python benchmarks/reproduce_sim1.py [SCENARIO ...] [--logs DIR]   (default: paper-sim1, -ccfc, -ftc)
 Each check is computed from the run's MCAP log by the analysis library (the same numbers
 `quadfleet analyze` prints), plus: the formation's re-forming after each obstacle encounter, the
-quaternion norms, and the outer/inner adaptive gains against the disturbance-following formulas of the
-specification (§8 item 6).
+quaternion norms, and the ranges of the outer/inner adaptive gains over 8-15 s (which follow the
+disturbance: docs/reproduction.md).
 """
 
 from __future__ import annotations
