@@ -11,8 +11,8 @@ class ProgressBar:
     """Shows done/total with elapsed wall time and, for simulations, the real-time factor.
 
     ``slow_start_hint``: a line written once if no update has come ``hint_after`` seconds after the bar
-    was made (the first run after an install compiles the numba kernels for tens of seconds before the
-    first step, and a bar that never moves looks like a hang).
+    was made (the first run after an install or a change compiles the laws for minutes before the first
+    step, and a bar that never moves looks like a hang).
     """
 
     def __init__(
