@@ -7,7 +7,7 @@ For each backend (every component: plant, leader, outer and inner loop) the benc
    FMI 2 within 10x) and the largest difference of the logged plant states from the native log;
 2. profiles one stretch of the loop without the log (``--profile-seconds``): time inside each
    component's ``do_step``; for an FMU the native component's own time is subtracted, the rest is the
-   FMI round trip (ctypes -> pythonfmu C++ -> Python slave -> value buffers -> the component);
+   FMI round trip (ctypes -> the FMU's C library -> Python slave -> value buffers -> the component);
 3. with ``--libcosim S`` (default 10), runs the FMI 2.0 system for S seconds in libcosim from an SSP
    package and compares its plant states with our master under ``timing.scheme = "jacobi"`` (libcosim's
    algorithm; ``quadfleet.cosim.libcosim_run``), required within 1e-6.

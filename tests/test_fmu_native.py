@@ -1,6 +1,6 @@
 """Exported FMUs in hosts other than quadfleet: a C program, fmpy processes, failed instantiations, a bare runtime.
 
-What an FMU user outside Python sees (each of these failed on the pythonfmu-built FMUs of before):
+What an FMU user outside Python sees:
 
 * the library has no undefined ``Py*`` symbol and no dependency on libpython, and exports the whole FMI
   API of its version;
@@ -265,9 +265,8 @@ def test_c_host_under_valgrind(c_host, unpacked, tmp_path):
 # --- Python hosts: many processes, failed instantiations -----------------------------------------------
 def _varied_environment(k: int) -> dict[str, str]:
     """The k-th environment: this one's, with a padding variable of 13 k characters placed first (odd k) or
-    last (even k), and the numpy step path for k not divisible by 3. (The exit-time use-after-free of the
-    pythonfmu binaries crashed a process, or not, depending on its environment: with this set 2 to 6 of
-    20 processes of a plant FMU of before aborted, depending on the environment the tests ran in.)"""
+    last (even k), and the numpy step path for k not divisible by 3. (An exit-time use-after-free in an FMU
+    library crashes a process or not depending on its environment, so the processes vary it.)"""
     base = {a: b for a, b in os.environ.items() if a not in ("PYTHONPATH", "PYTHONHOME", "QUADFLEET_NUMBA")}
     pad = {"QF_PAD": "y" * (13 * k)}
     env = {**pad, **base} if k % 2 else {**base, **pad}
