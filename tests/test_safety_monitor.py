@@ -299,7 +299,6 @@ def test_paper_sim1_trajectory_with_limits_at_its_closest_approaches():
 def test_run_stops_at_the_same_step_with_the_same_reason(tmp_path, monkeypatch):
     """End to end: a vehicle radius at which followers 1 and 6 touch during the first 0.5 s; the run with
     the plain monitor stops at the same step with the same reason and writes the same bytes."""
-    monkeypatch.setenv("QUADFLEET_STEP_LOOP", "master")
     sc = load_scenario("paper-sim1", ["duration=0.5", "safety.vehicle_radius=1.1435"])
     res = run_scenario(sc, tmp_path / "new.mcap", handle_signals=False)
     monkeypatch.setattr(runner, "SafetyMonitor", PlainMonitor)
