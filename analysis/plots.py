@@ -44,7 +44,8 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-#: controller outputs the figures use when a log has them: a full log's ``/signals``, a compact log's ``/detail``
+#: controller internals the figures use when a log has them (adaptive gains, sliding variables, y and a):
+#: a full log's ``/signals``, a compact log's ``/detail``
 INTERNALS: dict[str, tuple[str, ...]] = {
     "outer": ("n_gain", "rho", "y", "thrust_vector"),
     "inner": ("s_gain", "x", "a"),

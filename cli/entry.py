@@ -16,7 +16,6 @@ way).
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 import warnings
@@ -61,10 +60,8 @@ def _say(line: str) -> None:
 def entry() -> None:
     """Run the ``quadfleet`` command and exit with its code.
 
-    A process that loaded an FMU ends with ``os._exit``: the pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0)
-    binaries sometimes corrupt the heap in their exit-time destructors (exit code 134, "corrupted
-    double-linked list"; docs/deviations.md), after every log is finished.
-    """
+    (quadfleet's FMU library leaves nothing to run at process exit, so a process that loaded FMUs exits
+    normally: docs/fmus.md.)"""
     install_signal_handlers()
     warnings.formatwarning = _one_line_warning
     try:
@@ -85,11 +82,4 @@ def entry() -> None:
     except MemoryError:
         _say("error: not enough memory")
         code = 1
-    if {"fmpy.fmi2", "fmpy.fmi3", "quadfleet.cosim.fmu_component"} & sys.modules.keys():
-        try:
-            sys.stdout.flush()
-            sys.stderr.flush()
-        except (OSError, ValueError):
-            pass
-        os._exit(code)
     sys.exit(code)

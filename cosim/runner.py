@@ -63,8 +63,8 @@ class RunResult:
 
 
 #: the libraries whose versions every log records (``software`` metadata), by distribution name
-LIBRARIES = ("numpy", "scipy", "numba", "mcap", "zstandard", "lz4", "orjson", "zlib-ng", "fmpy", "pythonfmu",
-             "pythonfmu3", "matplotlib", "click")  # fmt: skip
+LIBRARIES = ("numpy", "scipy", "numba", "mcap", "zstandard", "lz4", "orjson", "zlib-ng", "fmpy", "matplotlib",
+             "click")  # fmt: skip
 
 
 @functools.lru_cache(maxsize=1)

@@ -18,7 +18,6 @@ from click.testing import CliRunner
 from helpers.log_compare import compare_topic, signal_messages, topics
 
 from quadfleet.cli.main import main
-from quadfleet.components import jit
 from quadfleet.components.outer_aftntsc import OuterAftntsc
 from quadfleet.cosim.builder import backend_of, build_system, resolved_scenario
 from quadfleet.cosim.fmu_component import FmuComponent
@@ -26,12 +25,6 @@ from quadfleet.cosim.runner import run_scenario
 from quadfleet.errors import ScenarioError
 from quadfleet.fmus.build import build_fmu
 from quadfleet.scenarios.loader import load_scenario
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _numpy_reference_path(numpy_reference):
-    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
-
 
 ROLES = ("plant", "leader", "outer", "inner")
 
@@ -105,7 +98,6 @@ def logs(tmp_path_factory):
         out[backend] = result.log_path
     with pytest.MonkeyPatch.context() as mp:  # the default native step path: the numba kernels
         mp.setenv("QUADFLEET_NUMBA", "auto")
-        jit.reset()
         result = run_scenario(load_scenario(None, ["duration=0.5"]), folder / "kernels.mcap", handle_signals=False)
         assert result.status == "completed", result.reason
         out["kernels"] = result.log_path
@@ -113,16 +105,16 @@ def logs(tmp_path_factory):
         result = run_scenario(sc, folder / "fmu3_kernels.mcap", handle_signals=False)
         assert result.status == "completed", result.reason
         out["fmu3_kernels"] = result.log_path
-    jit.reset()
     return out
 
 
 def test_fmus_run_the_kernels_bit_for_bit_like_native(logs):
-    """Extracted into quadfleet's persistent cache, the FMUs run their bundled kernels: the native log, exactly."""
+    """The FMUs run their bundled laws as the native components do (their sources are kept in a persistent
+    folder, so numba's cache outlives any extraction): the native log, exactly."""
     pytest.importorskip("numba")
     for topic in ("/signals/plant", "/signals/leader", "/signals/outer", "/signals/inner", "/detail/outer"):
         assert compare_topic(logs["kernels"], logs["fmu3_kernels"], topic).max_abs == 0.0, topic
-    assert compare_topic(logs["kernels"], logs["fmu3"], "/signals/plant").max_abs > 0.0  # numpy FMUs: rounding
+    assert compare_topic(logs["kernels"], logs["fmu3"], "/signals/plant").max_abs == 0.0
 
 
 def test_fmus_match_the_default_kernel_path_to_rounding(logs):
@@ -176,11 +168,11 @@ def test_cli_bad_gain_in_an_fmu_is_bad_input(tmp_path, backend):
     assert not out.exists()  # rejected before the log was opened
 
 
-@pytest.mark.parametrize("backend, status", [("fmu2", "discard"), ("fmu3", "error")])
-def test_failed_fmu_step_stops_the_run_with_a_clear_message(tmp_path, backend, status):
+@pytest.mark.parametrize("backend", ["fmu2", "fmu3"])
+def test_failed_fmu_step_stops_the_run_with_a_clear_message(tmp_path, backend):
     """An FMU that fails in doStep (here tau < h, which the outer loop only detects when it steps) stops
-    the run with the FMU's message. The scenario checks refuse tau < h before any run
-    (``scenarios.checks``), so the run is given the scenario with the check bypassed."""
+    the run with the FMU's message: Error from doStep (FMI 2.0 and 3.0). The scenario checks refuse
+    tau < h before any run (``scenarios.checks``), so the run is given the scenario with the check bypassed."""
     res = CliRunner().invoke(
         main, ["run", "--set", f"outer.backend={backend}", "--set", "outer.tau=0.0005", "-q", "-o", str(tmp_path / "x")]
     )
@@ -192,7 +184,7 @@ def test_failed_fmu_step_stops_the_run_with_a_clear_message(tmp_path, backend, s
     assert result.exit_code == 1 and result.status == "component_error"
     expected = (
         "component 'outer' failed at t = 0.000000 s: step h = 0.001 s exceeds the filter time "
-        f"constant tau = 0.0005 s (FMU doStep -> {status})"
+        "constant tau = 0.0005 s (FMU doStep -> error)"
     )
     assert expected in result.reason
     events = signal_messages(out, "/events")

@@ -23,12 +23,6 @@ from quadfleet.cosim.system import Connection, SystemDescription
 from quadfleet.errors import ComponentError, DivergenceError, ScenarioError
 from quadfleet.fmus.build import available_components, build_fmu, component_class, role_of
 
-
-@pytest.fixture(scope="module", autouse=True)
-def _numpy_reference_path(numpy_reference):
-    """Bit-for-bit comparisons: the native side on the FMUs' numpy path (conftest ``numpy_reference``)."""
-
-
 VERSIONS = [2, 3]
 H = 0.001
 
@@ -125,7 +119,7 @@ def test_leader_fmu_matches_native_and_the_formula(fmu, opened, version):
         f.do_step(k * H, H)
         n.do_step(k * H, H)
         assert _max_diff(f, n) <= 1e-12
-    t = 200 * H  # p0 = origin + v t + a sin(w t) (spec §1.4), v = [0, 2.5, 0.5] by default
+    t = 200 * H  # p0 = origin + v t + a sin(w t), v = [0, 2.5, 0.5] by default
     expected = (
         np.array([1.0, 2.0, 3.0])
         + np.array([0.0, 2.5, 0.5]) * t
@@ -344,13 +338,14 @@ def test_fmu_plant_in_the_master(fmu, opened, scheme):
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_unexpected_failure_is_a_component_error(fmu, opened, version):
-    """An exception inside the FMU (here: stepping before initialisation ended) names component and time."""
+    """A call the FMU refuses (here: stepping before initialisation ended) names component, time and why."""
     f = FmuComponent("plant", fmu("plant", version))
     opened.append(f)
     with pytest.raises(ComponentError) as exc:
-        f.do_step(0.25, H)  # the wrapped plant has no state yet
+        f.do_step(0.25, H)  # still in Initialization Mode
     assert exc.value.component == "plant" and exc.value.time == 0.25
-    assert "AttributeError" in exc.value.reason
+    assert "doStep returned error" in exc.value.reason
+    assert "doStep is not allowed in Initialization Mode" in exc.value.reason
 
 
 def _scenario_or_skip(overrides):

@@ -1,4 +1,4 @@
-"""A run killed with SIGKILL leaves a log that ``quadfleet analyze`` still reads (issue 7, item 6).
+"""A run killed with SIGKILL leaves a log that ``quadfleet analyze`` still reads (docs/faults.md, "Hardening").
 
 ``python -m quadfleet.cli run --set duration=60 -q -o X`` runs in a subprocess; the log is written to
 ``X.<pid>.partial`` beside X and moved to X only when the run ends, so an earlier X survives the kill.
