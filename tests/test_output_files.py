@@ -186,6 +186,7 @@ def test_the_earlier_log_survives_a_run_that_fails_before_it_starts(tmp_path):
 def test_a_failed_log_is_cut_back_until_its_end_fits(tmp_path, monkeypatch):
     """No space left even for the end of the log: it is cut one unit (chunk) further back and ended there."""
     from quadfleet.components.leader import LeaderReference
+    from quadfleet.cosim.recording import stage_message, staging_plan, write_tables
     from quadfleet.runlog import recorder
 
     monkeypatch.setattr(recorder, "CHUNK_BYTES", 16_384)  # many small chunks
@@ -193,6 +194,7 @@ def test_a_failed_log_is_cut_back_until_its_end_fits(tmp_path, monkeypatch):
     log = RunLog(path, 'name = "t"\n', {"quadfleet": "test"})
     leader = LeaderReference("leader", {})
     log.add_component(leader)
+    recording = staging_plan(log, {"leader": leader}, {"leader": 1}, {"signals": 1})
     calls = {"pwrite": 0}
     real_pwrite = os.pwrite
 
@@ -207,8 +209,8 @@ def test_a_failed_log_is_cut_back_until_its_end_fits(tmp_path, monkeypatch):
 
     with pytest.raises(OutputError):  # from the first block after the disk filled up
         for k in range(60_000):
-            log.log_signals("leader", k * 1e-3)
-            log.end_step()
+            if stage_message(recording, 0, k * 1e-3):
+                recording = write_tables(log, recording)
             if k == 4000:
                 monkeypatch.setattr(os, "write", full)
                 monkeypatch.setattr(os, "pwrite", pwrite_once_full)
