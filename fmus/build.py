@@ -8,8 +8,8 @@
 - ``resources/``: ``quadfleet_boot.py`` (``boot.py``, the runtime check), ``quadfleet_adapter.py``
   (``adapter.py``, the slave), the configuration ``quadfleet_fmu.json``, the declared runtime
   ``quadfleet_runtime.json`` (:data:`RUNTIME_PACKAGES`), the interpreter record ``quadfleet_python.txt``
-  (for native hosts) and a copy of every ``.py`` of ``core/`` as ``quadfleet/`` and of ``components/``
-  as ``quadfleet/components/``;
+  (for native hosts) and a copy of every ``.py`` of ``core/`` (but the Python API, :data:`NOT_BUNDLED`)
+  as ``quadfleet/`` and of ``components/`` as ``quadfleet/components/``;
 - ``documentation/index.html``: the component, its variables and its runtime, for people.
 
 No sources of the library are shipped (it needs the exporting interpreter's headers), so there is no
@@ -114,11 +114,16 @@ def default_build_dir() -> Path:
     return Path.home() / ".cache" / "quadfleet" / "fmus"
 
 
+#: files of ``core/`` an FMU does not carry: the Python API (``quadfleet.run``, ``load``, ...) runs whole
+#: scenarios and reads logs (mcap, pandas); a component never imports it (``quadfleet.__init__`` only on use)
+NOT_BUNDLED = ("api.py",)
+
+
 def _bundle_sources() -> list[tuple[str, Path]]:
     """(path inside resources, source file) for the bundled package: core/ and components/."""
     core = Path(quadfleet.__file__).resolve().parent
     comps = Path(quadfleet.components.__file__).resolve().parent
-    files = [(f"quadfleet/{p.name}", p) for p in sorted(core.glob("*.py"))]
+    files = [(f"quadfleet/{p.name}", p) for p in sorted(core.glob("*.py")) if p.name not in NOT_BUNDLED]
     files += [(f"quadfleet/components/{p.name}", p) for p in sorted(comps.glob("*.py"))]
     return files
 
