@@ -459,6 +459,8 @@ def format_summary(r: dict[str, Any], wall_time: float | None = None, steps: int
         rtf = (r["t_end_s"] or 0.0) / wall_time if wall_time > 0 else float("inf")
         head += f"; {steps} steps in {wall_time:.2f} s wall (real-time factor {rtf:.1f})"
     lines = [f"{head}; log: {r['log']}"]
+    if r.get("analysed") is False:  # the log holds too little to measure (quadfleet.api.run)
+        return "\n".join(lines) + "\n"
     tc, tq = r["convergence_time_s"], r["attitude_convergence_time_s"]
     conv = f"T_c({r['threshold_m']:g} m) {_s(tc)}" + ("" if tc is not None else " (not settled)")
     no_attitude = r.get("attitude_convergence_reason") == "the log has no inner-loop attitude_error"

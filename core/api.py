@@ -429,6 +429,7 @@ def run(
     OutputError), before anything is written.
     """
     from quadfleet.cosim.runner import run_scenario
+    from quadfleet.runlog.reader import LogFormatError
 
     sc, out = prepare(scenario, overrides, output, overwrite, max_steps)
     if invocation is None:  # what defines the run, not where its log goes: the same run, the same bytes
@@ -438,10 +439,50 @@ def run(
             "overrides": " ".join(override_strings(overrides)),
         }
     res = run_scenario(sc, out, progress=progress, invocation=invocation, protect=_protected(scenario))
-    result = load(res.log_path, **analysis)
+    try:
+        result = load(res.log_path, **analysis)
+    except LogFormatError as exc:
+        if res.status == "completed":
+            raise
+        result = _unmeasured(res, sc, exc)  # e.g. an OS error cut the log before every topic had a sample
     result.wall_time = res.wall_time
     result.exit_code = res.exit_code
     return result
+
+
+def _unmeasured(res: Any, sc: Mapping[str, Any], error: Exception) -> Result:
+    """The :class:`Result` of a failed run whose log holds too little to measure: how the run ended
+    (``metrics["analysed"]`` False, the reason the log cannot be read in ``warnings``), no series."""
+    n = len(sc["fleet"]["initial_position"])
+    metrics = {
+        "log": str(res.log_path),
+        "scenario": sc.get("name"),
+        "method": sc.get("method"),
+        "followers": n,
+        "status": res.status,
+        "reason": res.reason,
+        "t_end_s": res.t_end,
+        "failed_at_s": res.failed_at,
+        "duration_s": float(sc["duration"]),
+        "analysed": False,
+        "warnings": [f"the log cannot be measured: {error}"],
+    }
+    empty = TimeSeries(np.zeros(0))
+    return Result(
+        log_path=Path(res.log_path),
+        metrics=metrics,
+        t=np.zeros(0),
+        positions=np.zeros((0, n, 3)),
+        leader_positions=np.zeros((0, 3)),
+        formation_errors=np.zeros((0, n, 3)),
+        controls=empty,
+        plant=empty,
+        leader=empty,
+        outer=empty,
+        inner=empty,
+        scenario=dict(sc),
+        steps=res.steps,
+    )
 
 
 @dataclass
