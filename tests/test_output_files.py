@@ -132,7 +132,8 @@ def test_an_extends_parent_is_never_the_output(tmp_path):
 def test_a_file_size_limit_mid_run_finishes_the_log_it_could_write(tmp_path):
     out = tmp_path / "x.mcap"
     out.write_bytes(EARLIER)
-    p = subprocess_cli(["run", "-q", "--set", "duration=3", "-o", out], tmp_path, limit_file_size=2_000_000)
+    args = ["run", "-q", "--overwrite", "--set", "duration=3", "-o", out]
+    p = subprocess_cli(args, tmp_path, limit_file_size=1_000_000)  # a 3 s compact log: ~1.5 MB
     assert p.returncode == 1, p.stderr
     assert "Traceback" not in p.stderr
     stopped = [ln for ln in p.stderr.splitlines() if ln.strip()]
@@ -150,7 +151,7 @@ def test_a_file_size_limit_mid_run_finishes_the_log_it_could_write(tmp_path):
 def test_a_file_size_limit_on_the_master_path(tmp_path):
     out = tmp_path / "x.mcap"
     env_run = ["run", "-q", "--set", "duration=3", "--set", "timing.scheme=jacobi", "-o", out]
-    p = subprocess_cli(env_run, tmp_path, limit_file_size=1_500_000)
+    p = subprocess_cli(env_run, tmp_path, limit_file_size=1_000_000)
     assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
     assert metadata(out)["run"]["status"] == "output_error"
 
@@ -168,7 +169,7 @@ def test_opening_errors_are_one_line_and_leave_the_earlier_file(tmp_path, monkey
             return real_open(path, flags, mode, dir_fd=dir_fd)
 
         monkeypatch.setattr(os, "open", refuse)
-        res = cli("run", "-q", "--set", "duration=0.05", "-o", out)
+        res = cli("run", "-q", "--overwrite", "--set", "duration=0.05", "-o", out)
         monkeypatch.setattr(os, "open", real_open)
         assert res.exit_code == 2 and one_line_error(res.stderr), res.stderr
         assert os.strerror(code) in res.stderr
@@ -178,7 +179,8 @@ def test_opening_errors_are_one_line_and_leave_the_earlier_file(tmp_path, monkey
 def test_the_earlier_log_survives_a_run_that_fails_before_it_starts(tmp_path):
     out = tmp_path / "x.mcap"
     out.write_bytes(EARLIER)
-    res = cli("run", "-q", "--set", "duration=0.2", "--set", "outer.tau=0.0001", "-o", out)
+    res = cli("run", "-q", "--overwrite", "--set", "duration=0.2", "--set", "outer.tau=0.0001", "-o", out)
+    assert "outer.tau" in res.stderr
     assert res.exit_code == 2 and one_line_error(res.stderr), res.stderr
     assert out.read_bytes() == EARLIER
 
