@@ -17,7 +17,6 @@ from helpers.outer_cases import (
     arr,
     feed,
     local_errors_by_hand,
-    num,
     outputs,
     rotation,
     started,
@@ -26,7 +25,8 @@ from helpers.outer_cases import (
 )
 from scipy.integrate import solve_ivp
 
-from quadfleet.components.outer_ftc import OuterFtc, ntsm_error_acceleration, ntsm_surface, sig, sig3
+from quadfleet.components.outer_ftc import OuterFtc, ntsm_error_acceleration, ntsm_surface
+from quadfleet.components.vec import sig3
 from quadfleet.errors import ScenarioError
 
 BETA, GAMMA, K = 2.0, 5.0 / 3.0, 5.0
@@ -50,8 +50,8 @@ def ntsm_by_hand(params: dict, x: dict, A_vec=None, adjacency=None, **held) -> t
 
 # --- the laws with floats ----------------------------------------------------------------------------------------
 def test_sig():
-    assert [num(sig(x, 1.0 / 3.0)) for x in (-8.0, 0.0, 27.0)] == pytest.approx([-2.0, 0.0, 3.0], rel=1e-15)
-    assert num(sig(-0.0, 0.5)) == 0.0
+    np.testing.assert_allclose(arr(sig3(v3([-8.0, 0.0, 27.0]), 1.0 / 3.0)), [-2.0, 0.0, 3.0], rtol=1e-15)
+    assert arr(sig3(v3([-0.0, 0.0, 0.0]), 0.5)).tolist() == [0.0, 0.0, 0.0]
     np.testing.assert_allclose(arr(sig3(v3([-4.0, 0.25, 9.0]), 0.5)), [-2.0, 0.5, 3.0], rtol=1e-15)
 
 

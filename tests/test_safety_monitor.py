@@ -14,7 +14,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from quadfleet.components import neighbours
 from quadfleet.cosim import runner, safety
 from quadfleet.cosim.runner import run_scenario
 from quadfleet.cosim.safety import SafetyMonitor
@@ -34,6 +33,10 @@ class PlainMonitor:
         n = len(sc["fleet"]["initial_position"])
         self.iu = np.triu_indices(n, 1)
         self.check_pairs = self.pair_limit > 0 and len(self.iu[0]) > 0
+        # what the step loop reads (cosim.recording.movement_watch): margins that never hold, so the loop
+        # hands every point to this plain test
+        self.reference = np.zeros((n, 3))
+        self.margins = np.array([-np.inf, -np.inf])
 
     def check(self, t: float, p: np.ndarray) -> None:
         if len(self.centers):
@@ -309,11 +312,11 @@ def test_run_stops_at_the_same_step_with_the_same_reason(tmp_path, monkeypatch):
     assert (tmp_path / "new.mcap").read_bytes() == (tmp_path / "plain.mcap").read_bytes()
 
 
-def test_pair_distances2_equals_the_all_pairs_broadcast():
+def test_close_pairs_equal_the_all_pairs_broadcast():
     rng = np.random.default_rng(7)
     for n in (5, 16, 40, 200):
         p = rng.uniform(0.0, 0.8 * n ** (1 / 3), (n, 3))
-        a, b, d2 = neighbours.pair_distances2(p, 1.0)
+        a, b, d2 = safety.close_pairs(p, 1.0)
         assert np.all(a < b)
         iu = np.triu_indices(n, 1)
         diff = p[iu[0]] - p[iu[1]]

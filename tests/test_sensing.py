@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-import quat_numpy as quat_np
+from helpers import quat_numpy as quat_np
 
 from quadfleet.components import quaternion as quat
 from quadfleet.components.interface import Component, ParameterSpec, var
