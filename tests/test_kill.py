@@ -72,7 +72,7 @@ def test_sigkilled_run_is_analysed_up_to_the_last_complete_chunk(tmp_path, seed)
     out = tmp_path / "killed.mcap"
     out.write_bytes(EARLIER)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "quadfleet.cli", "run", "--set", "duration=60", "-q", "-o", str(out)]
+    cmd = [sys.executable, "-m", "quadfleet.cli", "run", "--overwrite", "--set", "duration=300", "-q", "-o", str(out)]
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     partial = tmp_path / f"killed.mcap.{proc.pid}.partial"
     try:
@@ -81,7 +81,7 @@ def test_sigkilled_run_is_analysed_up_to_the_last_complete_chunk(tmp_path, seed)
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the log did not grow"
             time.sleep(0.05)
-        time.sleep(rng.uniform(0.0, 0.5))  # the random moment (a run passes ~10 simulated s per wall s)
+        time.sleep(rng.uniform(0.0, 0.5))  # the random moment (a run passes tens of simulated s per wall s)
         assert proc.poll() is None, "the run ended before it could be killed"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
