@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -54,16 +56,19 @@ WORKLOADS: dict[str, tuple[list[str], dict[str, str]]] = {
 }  # fmt: skip
 
 
-def run_once(python: str, argv: list[str], env: dict[str, str], out: Path) -> float:
-    """Wall seconds of one ``quadfleet`` process (raises if it fails)."""
-    target = ["-o", str(out / ("study" if argv[0] == "montecarlo" else "run.mcap"))]
-    cmd = [python, "-m", "quadfleet.cli", *argv, *target]
+def run_once(python: str, argv: list[str], env: dict[str, str], out: Path) -> tuple[float, float]:
+    """Wall seconds of one ``quadfleet`` process and of its run as the run reports it (the steps, from
+    the first to the last; the process wall time for a study). Raises if the process fails."""
+    target = out / ("study" if argv[0] == "montecarlo" else "run.mcap")
+    shutil.rmtree(target, ignore_errors=True) if target.is_dir() else target.unlink(missing_ok=True)
+    cmd = [python, "-m", "quadfleet.cli", *argv, "-o", str(target)]
     t0 = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **env})
     wall = time.perf_counter() - t0
     if res.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({res.returncode}): {res.stderr[-1500:]}")
-    return wall
+    found = re.search(r"steps in ([0-9.]+) s wall", res.stdout + res.stderr)
+    return wall, float(found.group(1)) if found else wall
 
 
 def main() -> None:
@@ -82,7 +87,7 @@ def main() -> None:
     outs = {k: root / k for k in pythons}
     for folder in outs.values():
         folder.mkdir(parents=True, exist_ok=True)
-    times: dict[tuple[str, str], list[float]] = {}
+    times: dict[tuple[str, str], list[tuple[float, float]]] = {}
     for name in names:
         argv, env = WORKLOADS[name]
         warm = [*argv, "--set", "duration=0.5"] if argv[0] == "run" else [*argv[:1], "--runs", "1", *argv[3:]]
@@ -92,12 +97,17 @@ def main() -> None:
             keys = list(pythons) if r % 2 == 0 else list(pythons)[::-1]
             for key in keys:
                 times.setdefault((name, key), []).append(run_once(pythons[key], argv, env, outs[key]))
-                print(f"  {name:11s} {key:5s} round {r + 1}: {times[(name, key)][-1]:7.2f} s", flush=True)
-    print(f"\n{'workload':12s} {'this (s)':>10s} {'other (s)':>10s} {'ratio':>7s}   (median of {args.rounds})")
+                wall, in_run = times[(name, key)][-1]
+                print(f"  {name:11s} {key:5s} round {r + 1}: process {wall:7.2f} s, run {in_run:7.2f} s", flush=True)
+    print(f"\nmedians of {args.rounds} rounds (s); ratio = this / other")
+    print(
+        f"{'workload':12s} {'process this':>13s} {'other':>7s} {'ratio':>6s}"
+        f"   {'run this':>9s} {'other':>7s} {'ratio':>6s}"
+    )
     for name in names:
-        a = statistics.median(times[(name, "this")])
-        b = statistics.median(times[(name, "other")])
-        print(f"{name:12s} {a:10.2f} {b:10.2f} {a / b:7.2f}")
+        a = [statistics.median(x[i] for x in times[(name, "this")]) for i in (0, 1)]
+        b = [statistics.median(x[i] for x in times[(name, "other")]) for i in (0, 1)]
+        print(f"{name:12s} {a[0]:13.2f} {b[0]:7.2f} {a[0] / b[0]:6.2f}   {a[1]:9.2f} {b[1]:7.2f} {a[1] / b[1]:6.2f}")
 
 
 if __name__ == "__main__":
