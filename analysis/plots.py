@@ -463,8 +463,8 @@ def fig_separations(run: RunSeries, report: dict, pairs: int = 3, zoom: float = 
     p_min = int(np.nanargmin(d[k]))
     axes[0].set_ylabel("inter-quadrotor distance (m)")
     axes[0].set_title("whole run", loc="left")
-    axes[1].set_title(f"{zoom:g} s around the minimum: {d_min[k]:.3f} m\n(pair {ii[p_min] + 1}–{jj[p_min] + 1}, "
-                      f"t = {run.t[k]:.3f} s)", loc="left")  # fmt: skip
+    axes[1].set_title(f"{zoom:g} s around the minimum:\n{d_min[k]:.3f} m, pair {ii[p_min] + 1}–{jj[p_min] + 1}\n"
+                      f"at t = {run.t[k]:.3f} s", loc="left")  # fmt: skip
     _legend_outside(fig, axes)
     _suptitle(fig, _title(run, "Inter-quadrotor separation"))
     return fig
@@ -573,7 +573,7 @@ def fig_controls(run: RunSeries, report: dict, skip: float = 0.5) -> Figure | No
         k, j = np.unravel_index(int(np.nanargmax(mag)), mag.shape)
         if mag[k, j] > top:
             notes.append(f"peak {mag[k, j]:.4g} {unit} at t = {t[k]:.3f} s (follower {j + 1}) off scale")
-        whole.set_title("; ".join(notes), loc="left", fontsize=7.5)
+        whole.set_title("\n".join(notes), loc="left", fontsize=7.5)
         whole.set_ylabel(label)
         whole.grid(True)
         sel = t <= t[0] + skip

@@ -18,12 +18,15 @@ Run: python benchmarks/bench_fmu.py [--duration 75] [--profile-seconds 5] [--lib
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from helpers.log_compare import compare_topic
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the test helpers (log comparison)
+from helpers.log_compare import compare_topic  # noqa: E402
 
 from quadfleet.cosim.builder import build_system
 from quadfleet.cosim.master import Master

@@ -1,4 +1,6 @@
-"""Serialising one fleet-wide log message: staged CDR (the log's format) vs orjson vs json, side by side.
+"""Serialising one fleet-wide log message: CDR (the log's per-step format) vs orjson vs json, side by side.
+
+The compiled loop stages rows straight into tables (cosim/steploop.py); this measures the formats alone.
 
 Run: python benchmarks/bench_logging.py
 """
@@ -12,7 +14,6 @@ import numpy as np
 import orjson
 
 from quadfleet.runlog import cdr
-from quadfleet.runlog.recorder import _StagedTopic
 
 
 def main() -> None:
@@ -33,21 +34,13 @@ def main() -> None:
         / n
     )
     lay = cdr.layout([("t", "float64", ())] + [(k, "float64", v.shape) for k, v in msg.items() if k != "t"])
-    staged = _StagedTopic(1, lay, {k: v for k, v in msg.items() if k != "t"})
-
-    def stage() -> None:
-        if staged.stage_message(1.234, 1234000000):
-            staged.count = 0  # the run log hands a full table to the writer here (measured separately)
-
-    t_cdr = timeit.timeit(stage, number=n) / n
     encoder = cdr.CdrEncoder(lay)
     t_enc = timeit.timeit(lambda: encoder.encode(msg), number=n) / n
     print(f"{'encoder':14s} {'us/message':>12s}")
-    print(f"{'CDR, staged':14s} {t_cdr * 1e6:12.2f}")
     print(f"{'CDR, encode':14s} {t_enc * 1e6:12.2f}")
     print(f"{'orjson':14s} {t_or * 1e6:12.2f}")
     print(f"{'json':14s} {t_js * 1e6:12.2f}")
-    print(f"ratio json/orjson: {t_js / t_or:.1f}x, orjson/staged CDR: {t_or / t_cdr:.1f}x")
+    print(f"ratio json/orjson: {t_js / t_or:.1f}x, orjson/CDR: {t_or / t_enc:.1f}x")
 
 
 if __name__ == "__main__":
