@@ -113,10 +113,12 @@ def _prune(root: Path, keep: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def _cache_folder() -> str | None:
-    """The cache folder for this source (created), or None when no writable place exists."""
+def _cache_folder(opt_level: int) -> str | None:
+    """The cache folder for this source and LLVM optimisation level (created), or None when no writable
+    place exists. The level is part of the name because numba's index does not record it: code compiled
+    at ``NUMBA_OPT=1`` (the test suite) must not be loaded by a run at the default level, or back."""
     root = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else _cache_root()
-    folder = root / source_digest()
+    folder = root / f"{source_digest()}-O{opt_level}"
     try:
         folder.mkdir(parents=True, exist_ok=True)
         os.utime(folder)
@@ -180,7 +182,7 @@ _numba, WHY_NUMPY = _load_numba()
 COMPILED = _numba is not None
 
 if COMPILED:
-    _folder = _cache_folder()
+    _folder = _cache_folder(int(_numba.config.OPT))
     _CACHE = _folder is not None and _install_locator(_numba, _folder)
     if not _CACHE:
         sys.stderr.write("quadfleet: no writable cache folder for the compiled laws; they compile in every process\n")

@@ -9,6 +9,11 @@ from __future__ import annotations
 import os
 import sys
 
+# numba's LLVM optimisation level for the suite and the processes it starts: level 1 compiles in about
+# half the time of the default 3, and the short runs of the tests do not need the last bit of speed (the
+# compiled cache is kept per level, so this never mixes with a user's runs)
+os.environ.setdefault("NUMBA_OPT", "1")
+
 # test helpers (tests/helpers) and shared test modules import by name from this folder
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
