@@ -189,7 +189,7 @@ def fig_convergence_times(summary: dict[str, Any]) -> Figure:
                 ax.annotate(f"paper\n{p_mean:g} s\nσ² {p_var:g}", (k - 0.38, p_mean), fontsize=7, va="center",
                             ha="right", color=VIOLATION)  # fmt: skip
             if missing and not len(vals):
-                ax.annotate("none settled", (k, 0.5), xycoords=("data", "axes fraction"), ha="center", va="center",
+                ax.annotate("none settled", (k, 0.04), xycoords=("data", "axes fraction"), ha="center", va="bottom",
                             fontsize=7, rotation=90)  # fmt: skip
         ax.set_xticks(range(len(methods)), labels)
         ax.set_xlabel("method (runs settled / runs)")
