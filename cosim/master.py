@@ -47,6 +47,17 @@ def _flat_views(a: np.ndarray) -> list[np.ndarray]:
     return [v for row in a for v in _flat_views(row)]
 
 
+def _shapes(value) -> tuple:
+    """The layout of every array in a (nested) tuple: what a compiled entry point's types depend on
+    besides the tuple classes (dtype, number of dimensions, contiguity)."""
+    if isinstance(value, np.ndarray):
+        flags = value.flags
+        return (value.dtype.str, value.ndim, flags.c_contiguous, flags.f_contiguous, flags.writeable, flags.aligned)
+    if isinstance(value, tuple):
+        return tuple(_shapes(v) for v in value)
+    return (type(value),)
+
+
 #: a placeholder transfer (the loop's tuples of views are never empty; no range ever includes it)
 _UNUSED = (np.zeros(1), np.zeros(1))
 _UNUSED_INT = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
@@ -110,6 +121,7 @@ class Master:
             system.scheme == "jacobi", np.zeros(3, dtype=np.int64),
         )  # fmt: skip
         self.loop = steploop if self.compiled else kernel.python_twin(steploop)
+        self._entries: dict[tuple, Callable] = {}  # compiled run_steps entry points (see _run_steps)
 
     # --- lifecycle --------------------------------------------------------------------------------
     def _init_order(self) -> list[str]:
@@ -187,7 +199,7 @@ class Master:
         A failed component raises its error (the run stops at the failing point, which is not logged).
         """
         try:
-            k, flags = self.loop.run_steps(self.schedule, recording, watch, scene, self.k, k_stop)
+            k, flags = self._run_steps(recording, watch, scene, k_stop)
         except QuadfleetError:  # raised by a Python component's step: the point it failed at
             self.k = int(self.schedule.cursor[0])
             raise
@@ -195,6 +207,22 @@ class Master:
         if flags & steploop.FAILED:
             self._raise_failure(self.k)
         return int(flags)
+
+    def _run_steps(self, recording: steploop.Recording, watch: steploop.Watch, scene: steploop.SceneCapture,
+                   k_stop: int) -> tuple[int, int]:  # fmt: skip
+        """``steploop.run_steps`` from point ``k``. Compiled, through its entry point once it is known:
+        numba types every array of the arguments at each call (~10 ms for the ~200 arrays of a system with
+        a fault model, about 100 calls a run); the entry point is kept per argument structure."""
+        args = (self.schedule, recording, watch, scene, self.k, k_stop)
+        if not self.compiled:
+            return self.loop.run_steps(*args)
+        key = (type(recording), type(watch), type(scene), _shapes(recording), _shapes(watch), _shapes(scene))
+        entry = self._entries.get(key)
+        if entry is None:
+            result = self.loop.run_steps(*args)
+            self._entries[key] = kernel.entry_point(self.loop.run_steps, args)
+            return result
+        return entry(*args)
 
     def run(
         self,
