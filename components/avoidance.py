@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from quadfleet.components.barrier import barrier_term, connectivity_term
+from quadfleet.components.barrier import BarrierFloor, barrier_term, connectivity_term
 from quadfleet.components.kernel import any_of, law, rows, scatter_add2
 from quadfleet.components.neighbours import PairList, refresh_pairs
 from quadfleet.components.vec import add3, const3, dot3, mul3, put3, sub3, vec3
@@ -59,7 +59,7 @@ def new_avoidance_work(n: int) -> AvoidanceWork:
 
 
 @law
-def obstacle_sums(ob: Obstacles, clamp: float, p, v, w: AvoidanceWork) -> None:
+def obstacle_sums(ob: Obstacles, floor: BarrierFloor, p, v, w: AvoidanceWork) -> None:
     """``sum_k B(l_jk) (p_j - c_k)`` and its rate into ``w`` (zero where no obstacle band holds a follower)."""
     w.obstacle_sum[:, :] = 0.0
     w.obstacle_rate[:, :] = 0.0
@@ -71,14 +71,14 @@ def obstacle_sums(ob: Obstacles, clamp: float, p, v, w: AvoidanceWork) -> None:
         return
     for q in rows(0, ob.rows.shape[0]):
         j, k = ob.rows[q], ob.cols[q]
-        term, rate = barrier_term(sub3(vec3(p, j), vec3(ob.centers, k)), vec3(v, j), ob.inner[k], ob.outer[k], clamp)
+        term, rate = barrier_term(sub3(vec3(p, j), vec3(ob.centers, k)), vec3(v, j), ob.inner[k], ob.outer[k], floor)
         for c in range(3):
             scatter_add2(w.obstacle_sum, j, c, term[c])
             scatter_add2(w.obstacle_rate, j, c, rate[c])
 
 
 @law
-def vehicle_sums(rep: Repulsion, pairs: PairList, clamp: float, p, v, w: AvoidanceWork) -> None:
+def vehicle_sums(rep: Repulsion, pairs: PairList, floor: BarrierFloor, p, v, w: AvoidanceWork) -> None:
     """``sum_i w_ji B(m_ji) (p_j - p_i)`` and its rate into ``w``, over the Verlet list's pairs."""
     w.vehicle_sum[:, :] = 0.0
     w.vehicle_rate[:, :] = 0.0
@@ -93,7 +93,7 @@ def vehicle_sums(rep: Repulsion, pairs: PairList, clamp: float, p, v, w: Avoidan
     for q in rows(0, count):
         j, i = pairs.rows[q], pairs.cols[q]
         term, rate = barrier_term(sub3(vec3(p, j), vec3(p, i)), sub3(vec3(v, j), vec3(v, i)), rep.inner, rep.outer,
-                                  clamp)  # fmt: skip
+                                  floor)  # fmt: skip
         weight = rep.weights[j, i]
         for c in range(3):
             scatter_add2(w.vehicle_sum, j, c, weight * term[c])
@@ -101,11 +101,11 @@ def vehicle_sums(rep: Repulsion, pairs: PairList, clamp: float, p, v, w: Avoidan
 
 
 @law
-def avoidance(ob: Obstacles, rep: Repulsion, pairs: PairList, f1, f2, clamp: float, p, v, w: AvoidanceWork,
+def avoidance(ob: Obstacles, rep: Repulsion, pairs: PairList, f1, f2, floor: BarrierFloor, p, v, w: AvoidanceWork,
               A, A_dot) -> None:  # fmt: skip
     """``A`` and ``A_dot`` (N, 3): ``f1 (.) obstacle sums + f2 (.) vehicle sums``."""
-    obstacle_sums(ob, clamp, p, v, w)
-    vehicle_sums(rep, pairs, clamp, p, v, w)
+    obstacle_sums(ob, floor, p, v, w)
+    vehicle_sums(rep, pairs, floor, p, v, w)
     for j in rows(0, p.shape[0]):
         put3(A, j, add_weighted(f1, vec3(w.obstacle_sum, j), f2, vec3(w.vehicle_sum, j)))
         put3(A_dot, j, add_weighted(f1, vec3(w.obstacle_rate, j), f2, vec3(w.vehicle_rate, j)))

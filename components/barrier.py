@@ -10,16 +10,18 @@ barrier keeps full relative accuracy a hair from either radius, where ``d * d - 
 
 The printed integral of B does not exist and the printed division by the velocity is singular, so the
 avoidance acts through the velocity-level vector ``B(|r|) r`` of each pair and its exact time derivative
-(docs/deviations.md). The barrier is evaluated at ``d_eff = max(d, r + clamp (R - r))``: with
-``clamp > 0`` it stays finite (and active) inside the inner radius, with its derivative taken as 0 where
-the clamp acts; ``clamp = 0`` is the printed function.
+(docs/deviations.md). Below the floor ``d_f = r + fraction (R - r)`` (:class:`BarrierFloor`) the barrier
+continues along its tangent at ``d_f`` (it keeps growing, linearly, as ``d`` falls, and stays finite and
+active inside ``r``) or holds its value at ``d_f``; ``fraction = 0`` is the printed function.
 
 The connectivity barrier of the attraction term (the mirror image: zero below ``r``, unbounded at the
 communication radius ``R``) is ``B~(d) = 4 (R^2 - r^2)(d^2 - r^2) / (R^2 - d^2)^3``, evaluated at
-``min(d, R - clamp (R - r))``.
+``min(d, R - fraction (R - r))``.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -44,24 +46,33 @@ def barrier_slope(d, r, R):
     return select(inside, -8.0 * d * K * (K + 2.0 * ((R - d) * (R + d))) / (base * base) ** 2, 0.0)
 
 
-@law
-def clamped_barrier(d, r, R, clamp: float):
-    """``(B, dB/dd)`` at ``d_eff = max(d, r + clamp (R - r))``; the slope is 0 where the clamp acts."""
-    floor = r + clamp * (R - r)
-    clamped = d < floor
-    d_eff = select(clamped, floor, d)
-    return barrier(d_eff, r, R), select(clamped, 0.0, barrier_slope(d_eff, r, R))
+class BarrierFloor(NamedTuple):
+    """Where and how the barrier leaves eq. (5) near its inner radius ``r``."""
+
+    fraction: float  # the floor d_f = r + fraction (R - r); 0: the printed barrier
+    tangent: float  # 1: continue along the tangent at d_f below it; 0: hold B(d_f) there (slope 0)
 
 
 @law
-def barrier_term(rel_p, rel_v, r, R, clamp: float):
+def floored_barrier(d, r, R, floor: BarrierFloor):
+    """``(B, dB/dd)``: eq. (5) at or above ``d_f = r + fraction (R - r)``; below it
+    ``B(d_f) + tangent B'(d_f) (d - d_f)`` with slope ``tangent B'(d_f)``."""
+    edge = r + floor.fraction * (R - r)
+    below = d < edge
+    d_eff = select(below, edge, d)
+    slope = barrier_slope(d_eff, r, R)
+    return barrier(d_eff, r, R) + floor.tangent * slope * (d - d_eff), select(below, floor.tangent * slope, slope)
+
+
+@law
+def barrier_term(rel_p, rel_v, r, R, floor: BarrierFloor):
     """One pair's avoidance vector ``B(|rel_p|) rel_p`` and its time derivative.
 
     ``rel_p`` = p_j - c (an obstacle centre or another vehicle), ``rel_v`` its rate; the derivative is
     ``B rel_v + (B'/d) (rel_p . rel_v) rel_p``.
     """
     d = np.sqrt(dot3(rel_p, rel_p))
-    B, dB = clamped_barrier(d, r, R, clamp)
+    B, dB = floored_barrier(d, r, R, floor)
     radial = dB / select(d > 0.0, d, 1.0) * dot3(rel_p, rel_v)
     return scale3(B, rel_p), add3(scale3(B, rel_v), scale3(radial, rel_p))
 

@@ -29,6 +29,7 @@ from quadfleet.components.avoidance import (
     new_avoidance_work,
     obstacle_pairs,
 )
+from quadfleet.components.barrier import BarrierFloor
 from quadfleet.components.command_shaper import (
     ShaperParams,
     ShaperState,
@@ -184,10 +185,19 @@ def outer_parameter_specs() -> tuple[ParameterSpec, ...]:
         ),
         ParameterSpec(
             "barrier_clamp",
-            0.1,
+            0.05,
             "1",
-            "the barrier of eq. 5 is evaluated at max(d, r + clamp (R - r)) (docs/deviations.md)",
+            "the barrier of eq. 5 leaves the printed function below r + clamp (R - r) (docs/deviations.md)",
             minimum=0.0,
+        ),
+        ParameterSpec(
+            "barrier_extension",
+            "constant",
+            "",
+            "below r + clamp (R - r) the barrier holds its value there (constant, default) or continues "
+            "along its tangent (tangent: it keeps growing)",
+            kind="str",
+            choices=("tangent", "constant"),
         ),
         ParameterSpec("thrust_min_factor", 0.2, "1", "Mode C: U_z >= factor m g", minimum=0.0),
         ParameterSpec("thrust_max_factor", 4.0, "1", "Mode C: U_z <= factor m g", minimum=0.0, exclusive_minimum=True),
@@ -409,7 +419,7 @@ class FrameParams(NamedTuple):
     repulsion: Repulsion
     obstacle_weight: np.ndarray  # (3,) f1
     repulsion_weight: np.ndarray  # (3,) f2
-    clamp: float
+    floor: BarrierFloor  # the barrier near its inner radius
     shaper: ShaperParams
     safety: SafetyParams
     row_lo: int  # the followers whose command this component computes: rows row_lo .. row_hi - 1
@@ -444,7 +454,7 @@ def frame_inputs(fp: FrameParams, fs: FrameState, fw: FrameWork, u, initial: boo
     formation.receive(fp.graph, m, u.link_active, u.leader_link_active, u.position, u.velocity, u.leader_position,
                       u.leader_velocity, u.leader_acceleration)  # fmt: skip
     formation.local_errors(fp.graph, m, u.position, u.velocity, fp.offsets, fw.e_p, fw.e_v)
-    avoidance(fp.obstacles, fp.repulsion, fs.pairs, fp.obstacle_weight, fp.repulsion_weight, fp.clamp, u.position,
+    avoidance(fp.obstacles, fp.repulsion, fs.pairs, fp.obstacle_weight, fp.repulsion_weight, fp.floor, u.position,
               u.velocity, fw.avoidance, fw.A, fw.A_dot)  # fmt: skip
 
 
@@ -564,7 +574,7 @@ def frame_data(
         ),
         obstacle_weight=np.array(p["obstacle_weight"], dtype=float),
         repulsion_weight=np.array(p["repulsion_weight"], dtype=float),
-        clamp=float(p["barrier_clamp"]),
+        floor=BarrierFloor(float(p["barrier_clamp"]), 1.0 if p["barrier_extension"] == "tangent" else 0.0),
         shaper=shaper,
         safety=safety,
         row_lo=int(lo),

@@ -327,7 +327,8 @@ def aftntsc_inputs(d: AftntscData, initial: bool) -> None:
     if p.attract:
         m = s.frame.messages
         attraction(p.frame.graph.rows, m.weights, m.position, m.velocity, p.attraction_weight, p.attraction_inner,
-                   p.attraction_outer, p.frame.clamp, u.position, u.velocity, w.frame.A, w.frame.A_dot)  # fmt: skip
+                   p.attraction_outer, p.frame.floor.fraction, u.position, u.velocity, w.frame.A,
+                   w.frame.A_dot)  # fmt: skip
 
 
 @law

@@ -80,6 +80,7 @@ def outer_shared_parameters(sc: dict) -> dict[str, Any]:
         "repulsion_weight": np.array(av["repulsion_weight"], dtype=float),
         "repulsion_pairs": av["repulsion_pairs"],
         "barrier_clamp": float(av["barrier_clamp"]),
+        "barrier_extension": av["barrier_extension"],
     }
 
 

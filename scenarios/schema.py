@@ -305,6 +305,7 @@ def validate(sc: dict) -> int:
         "repulsion_outer_radius",
         "repulsion_pairs",
         "barrier_clamp",
+        "barrier_extension",
     )
     _check_keys("avoidance", av, dict.fromkeys(av_keys))
     for key in ("obstacle_weight", "repulsion_weight"):
@@ -325,6 +326,7 @@ def validate(sc: dict) -> int:
     clamp = _number("avoidance.barrier_clamp", _require("avoidance", av, "barrier_clamp"), nonneg=True)
     if clamp >= 1:
         raise ScenarioError("avoidance.barrier_clamp", clamp, "must be < 1 (a fraction of the band width)")
+    _choice("avoidance.barrier_extension", _require("avoidance", av, "barrier_extension"), ("tangent", "constant"))
 
     dist = _table("disturbance", _require("", sc, "disturbance"))
     _check_keys(

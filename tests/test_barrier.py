@@ -7,6 +7,7 @@ and the differences of squares cancel.
 
 from __future__ import annotations
 
+import itertools
 import math
 from fractions import Fraction
 
@@ -127,30 +128,65 @@ def test_potential_has_slope_minus_d_times_the_barrier(r, R):
     assert num(br.potential(math.nextafter(R, r), r, R)) == pytest.approx(0.0, abs=1e-12)
 
 
-# --- the clamp -----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("clamp", [0.1, 0.3])
-def test_clamped_barrier_freezes_below_the_floor(clamp):
-    r, R = 1.5, 2.5
-    floor = r + clamp * (R - r)
-    frozen = num(br.barrier(floor, r, R))
-    for d in (0.0, 0.5, r, r + 1e-9, 0.5 * (r + floor), math.nextafter(floor, 0.0)):
-        B, dB = br.clamped_barrier(d, r, R, clamp)
-        assert num(B) == frozen and num(dB) == 0.0
-    for d in (floor, floor + 1e-6, 2.0, 2.4, R, 3.0):
-        B, dB = br.clamped_barrier(d, r, R, clamp)
-        assert num(B) == num(br.barrier(d, r, R)) and num(dB) == num(br.barrier_slope(d, r, R))
+# --- near the inner radius: the floor ----------------------------------------------------------------
+def floored(d, r, R, fraction, tangent):
+    B, dB = br.floored_barrier(d, r, R, br.BarrierFloor(fraction, tangent))
+    return num(B), num(dB)
 
 
-def test_clamp_zero_is_the_printed_function():
+@pytest.mark.parametrize("fraction", [0.05, 0.1, 0.3])
+def test_constant_floor_holds_the_barrier_below_it(fraction):
     r, R = 1.5, 2.5
-    for d in [0.0, r, *near_radii(r, R), R, 3.0]:
-        B, dB = br.clamped_barrier(d, r, R, 0.0)
-        assert num(B) == num(br.barrier(d, r, R)) and num(dB) == num(br.barrier_slope(d, r, R))
+    edge = r + fraction * (R - r)
+    frozen = num(br.barrier(edge, r, R))
+    for d in (0.0, 0.5, r, r + 1e-9, 0.5 * (r + edge), math.nextafter(edge, 0.0)):
+        assert floored(d, r, R, fraction, 0.0) == (frozen, 0.0)
+    for d in (edge, edge + 1e-6, 2.0, 2.4, R, 3.0):
+        assert floored(d, r, R, fraction, 0.0) == (num(br.barrier(d, r, R)), num(br.barrier_slope(d, r, R)))
+
+
+@pytest.mark.parametrize("r, R", BANDS)
+@pytest.mark.parametrize("fraction", [0.02, 0.05, 0.3])
+def test_tangent_floor_continues_along_the_tangent(r, R, fraction):
+    """Below the floor B(d_f) + B'(d_f) (d - d_f) with slope B'(d_f), from the exact closed forms; it keeps
+    growing as d falls (also inside r) and meets the printed function at d_f with its slope (C1)."""
+    edge = r + fraction * (R - r)
+    B0, S0 = exact_barrier(edge, r, R), exact_slope(edge, r, R)
+    below = [0.0, 0.5 * r, r, r * (1 + 1e-9), 0.5 * (r + edge), math.nextafter(edge, 0.0)]
+    values = []
+    for d in below:
+        B, dB = floored(d, r, R, fraction, 1.0)
+        assert B == pytest.approx(B0 + S0 * (d - edge), rel=1e-13)
+        assert dB == pytest.approx(S0, rel=1e-13)
+        values.append(B)
+    assert all(a > b for a, b in zip(values, values[1:])) and values[-1] >= B0
+    for d in (edge, math.nextafter(edge, R), 0.5 * (edge + R), math.nextafter(R, r), R, 2 * R):
+        assert floored(d, r, R, fraction, 1.0) == (num(br.barrier(d, r, R)), num(br.barrier_slope(d, r, R)))
+
+
+@pytest.mark.parametrize("r, R", BANDS)
+@pytest.mark.parametrize("tangent", [0.0, 1.0])
+def test_floored_barrier_is_the_closed_form_down_to_its_floor(r, R, tangent):
+    """At and above a floor a hair above r (1e-9 of the band) the barrier is eq. (5) to a few ulps."""
+    fraction = 1e-9
+    edge = r + fraction * (R - r)
+    for d in [edge, edge * (1 + 1e-12), edge * (1 + 1e-9), r * (1 + 1e-6), r + 1e-3, *band_interior(r, R)]:
+        B, dB = floored(d, r, R, fraction, tangent)
+        assert B == pytest.approx(exact_barrier(d, r, R), rel=1e-13)
+        assert dB == pytest.approx(exact_slope(d, r, R), rel=1e-13)
+
+
+@pytest.mark.parametrize("tangent", [0.0, 1.0])
+def test_floor_zero_is_the_printed_function(tangent):
+    """Fraction 0 is eq. (5) as printed in both modes, 0 inside r included."""
+    r, R = 1.5, 2.5
+    for d in [0.0, 1.0, r, *near_radii(r, R), R, 3.0]:
+        assert floored(d, r, R, 0.0, tangent) == (num(br.barrier(d, r, R)), num(br.barrier_slope(d, r, R)))
 
 
 # --- one pair's avoidance vector -----------------------------------------------------------------------
-def term(rel_p, rel_v, r=1.5, R=2.5, clamp=0.1) -> tuple[np.ndarray, np.ndarray]:
-    a, b = br.barrier_term(tup(rel_p), tup(rel_v), r, R, clamp)
+def term(rel_p, rel_v, r=1.5, R=2.5, fraction=0.1, tangent=0.0) -> tuple[np.ndarray, np.ndarray]:
+    a, b = br.barrier_term(tup(rel_p), tup(rel_v), r, R, br.BarrierFloor(fraction, tangent))
     return arr(a), arr(b)
 
 
@@ -159,13 +195,14 @@ def test_barrier_term_is_B_times_the_relative_position():
     for _ in range(10):
         rel = rng.normal(size=3)
         rel *= rng.uniform(1.0, 3.0) / np.linalg.norm(rel)
-        B, _ = br.clamped_barrier(float(np.linalg.norm(rel)), 1.5, 2.5, 0.1)
+        B, _ = br.floored_barrier(float(np.linalg.norm(rel)), 1.5, 2.5, br.BarrierFloor(0.1, 0.0))
         np.testing.assert_allclose(term(rel, (0.0, 0.0, 0.0))[0], num(B) * rel, rtol=1e-15)
     np.testing.assert_array_equal(term((3.0, 0.0, 0.0), (1.0, 1.0, 1.0))[0], 0.0)  # outside the band
 
 
 def test_barrier_term_rate_is_the_time_derivative_along_a_moving_pair():
-    """d/dt [B(|x(t)|) x(t)] for x(t) = x0 + t u, in the band, below the clamp's floor, and out of the band."""
+    """d/dt [B(|x(t)|) x(t)] for x(t) = x0 + t u, in the band, below the floor (held or along the tangent),
+    and out of the band."""
     dt = 1e-7
     cases = [
         ([2.0, 0.3, -0.2], [-0.5, 0.1, 0.2]),  # in the band, closing in
@@ -173,10 +210,10 @@ def test_barrier_term_rate_is_the_time_derivative_along_a_moving_pair():
         ([0.3, 0.2, 1.4], [1.0, 0.5, -0.2]),  # below the floor: B frozen, the rate B u
         ([0.0, 0.0, 2.45], [0.3, 0.0, 1.0]),  # near the outer radius, leaving
     ]
-    for x0, u in cases:
+    for (x0, u), tangent in itertools.product(cases, (0.0, 1.0)):
         x0, u = np.array(x0), np.array(u)
-        fd = (term(x0 + dt * u, u)[0] - term(x0 - dt * u, u)[0]) / (2 * dt)
-        rate = term(x0, u)[1]
+        fd = (term(x0 + dt * u, u, tangent=tangent)[0] - term(x0 - dt * u, u, tangent=tangent)[0]) / (2 * dt)
+        rate = term(x0, u, tangent=tangent)[1]
         assert np.abs(rate).max() > 0.0
         np.testing.assert_allclose(rate, fd, rtol=1e-6, atol=1e-9 * np.abs(rate).max())
 

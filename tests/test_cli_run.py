@@ -191,7 +191,7 @@ def test_divergence_inside_a_step_is_worded_the_same_by_run_and_analyze(tmp_path
 def test_crash_into_obstacle_stops(tmp_path):
     out = tmp_path / "crash.mcap"
     pos = (
-        "[[0.004079005, 50.0, 10.0], [0.45, 5.2, 2.8], [1.0, 8.5, 8.5], "
+        "[[0.00414942916985869, 50.0, 10.0], [0.45, 5.2, 2.8], [1.0, 8.5, 8.5], "
         "[0.25, 4.5, 6.5], [0.85, 13.5, 10.5], [0.75, 1.5, -1.5]]"
     )
     code, stdout, stderr = run_cli(

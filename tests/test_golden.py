@@ -69,8 +69,8 @@ def _obstacle_window() -> list[str]:
     """
     origin = np.array([0.0, 44.0, 7.0])
     p = origin + OFFSETS
-    p[0] = [0.004079005, 48.0, 10.0]
-    p[4] = [0.004079005, 50.0, 11.8]
+    p[0] = [0.00414942916985869, 48.0, 10.0]
+    p[4] = [0.00414942916985869, 50.0, 11.8]
     return [
         f"leader.origin={_toml(origin)}",
         f"fleet.initial_position={_toml(p)}",
@@ -215,7 +215,7 @@ def test_cases_exercise_the_branches_they_are_meant_to() -> None:
     with np.load(golden_path("obstacle")) as f:
         A = f["outer.avoidance"]
         p = f["plant.state"][:, :, :3]
-    d = np.sqrt(np.sum((p - np.array([0.004079005, 50.0, 10.0])) ** 2, axis=-1))
+    d = np.sqrt(np.sum((p - np.array([0.00414942916985869, 50.0, 10.0])) ** 2, axis=-1))
     assert np.any((d > 1.5) & (d < 2.5)), "no follower in obstacle 1's band"
     assert np.any(np.abs(A) > 0.0) and np.any(np.all(A == 0.0, axis=-1)), "avoidance never or always active"
     with np.load(golden_path("strip")) as f:

@@ -9,6 +9,7 @@ import pytest
 
 from quadfleet.components import avoidance as av
 from quadfleet.components import neighbours as nb
+from quadfleet.components.barrier import BarrierFloor
 
 F1 = np.array([0.001, 0.0015, 0.0015])
 F2 = np.array([0.002, 0.001, 0.003])
@@ -122,15 +123,18 @@ def test_refreshed_list_always_covers_the_radius_along_a_random_walk(n):
 
 
 # --- the avoidance sums ---------------------------------------------------------------------------------
-def reference_barrier(d: np.ndarray, r, R, clamp: float) -> tuple[np.ndarray, np.ndarray]:
-    """B and dB/dd of eq. (5) at max(d, r + clamp (R - r)) (slope 0 there), 0 outside (r, R), written out."""
-    floor = r + clamp * (R - r)
-    de = np.maximum(d, floor)
+def reference_barrier(d: np.ndarray, r, R, floor: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """B and dB/dd of eq. (5) above the floor d_f = r + fraction (R - r), 0 outside (r, R); below d_f
+    B(d_f) + tangent B'(d_f) (d - d_f) with slope tangent B'(d_f); written out."""
+    fraction, tangent = floor
+    edge = r + fraction * (R - r)
+    de = np.maximum(d, edge)
     inside = (de > r) & (de < R)
     with np.errstate(all="ignore"):
         B = 4.0 * (R**2 - r**2) * (R**2 - de**2) / (de**2 - r**2) ** 3
         dB = -8.0 * de * (R**2 - r**2) * (3.0 * R**2 - r**2 - 2.0 * de**2) / (de**2 - r**2) ** 4
-    return np.where(inside, B, 0.0), np.where(inside & (d >= floor), dB, 0.0)
+    B, dB = np.where(inside, B, 0.0), np.where(inside, dB, 0.0)
+    return B + tangent * dB * (d - de), np.where(d >= edge, dB, tangent * dB)
 
 
 def reference_sum(rel_p, rel_v, weight, r, R, clamp):
@@ -161,7 +165,7 @@ def law_avoidance(p, v, centers, inner, outer, weights, clamp, pairs=None, skin=
     rep = av.Repulsion(R_IN, R_OUT, weights, skin)
     pairs = nb.new_pair_list(n, weights) if pairs is None else pairs
     A, A_dot = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
-    av.avoidance(ob, rep, pairs, F1, F2, float(clamp), p, v, av.new_avoidance_work(n), A, A_dot)
+    av.avoidance(ob, rep, pairs, F1, F2, BarrierFloor(*map(float, clamp)), p, v, av.new_avoidance_work(n), A, A_dot)
     return A, A_dot
 
 
@@ -178,7 +182,7 @@ def obstacles_near(p: np.ndarray, k: int, seed: int):
 
 
 @pytest.mark.parametrize("n", [2, 6, 17, 100])
-@pytest.mark.parametrize("clamp", [0.1, 0.0])
+@pytest.mark.parametrize("clamp", [(0.1, 0.0), (0.0, 0.0), (0.05, 1.0)])
 def test_avoidance_is_the_sum_over_all_obstacles_and_pairs(n, clamp):
     for seed in range(3):
         p, v = cloud(n, seed)
@@ -207,8 +211,8 @@ def test_avoidance_over_a_stale_list_along_a_random_walk():
     pairs = nb.new_pair_list(n, W)
     for _ in range(40):
         p = p + 0.02 * v + rng.normal(scale=0.005, size=p.shape)
-        A, A_dot = law_avoidance(p, v, centers, inner, outer, W, 0.1, pairs=pairs)
-        ref_A, ref_A_dot = reference_avoidance(p, v, centers, inner, outer, W, 0.1)
+        A, A_dot = law_avoidance(p, v, centers, inner, outer, W, (0.1, 0.0), pairs=pairs)
+        ref_A, ref_A_dot = reference_avoidance(p, v, centers, inner, outer, W, (0.1, 0.0))
         assert_close(A, ref_A)
         assert_close(A_dot, ref_A_dot)
 
@@ -220,9 +224,9 @@ def test_avoidance_rate_is_the_time_derivative():
     centers, inner, outer = np.array([[9.0, 11.0, 9.0]]), np.array([1.5]), np.array([2.5])
     eps = 1e-6
     W = all_pairs(4)
-    plus = law_avoidance(p + eps * v, v, centers, inner, outer, W, 0.1)[0]
-    minus = law_avoidance(p - eps * v, v, centers, inner, outer, W, 0.1)[0]
-    A_dot = law_avoidance(p, v, centers, inner, outer, W, 0.1)[1]
+    plus = law_avoidance(p + eps * v, v, centers, inner, outer, W, (0.1, 0.0))[0]
+    minus = law_avoidance(p - eps * v, v, centers, inner, outer, W, (0.1, 0.0))[0]
+    A_dot = law_avoidance(p, v, centers, inner, outer, W, (0.1, 0.0))[1]
     assert np.abs(A_dot).min(axis=1).max() > 0.0 and np.all(np.abs(A_dot).max(axis=1) > 0.0)
     np.testing.assert_allclose((plus - minus) / (2 * eps), A_dot, rtol=1e-6, atol=1e-10)
 
@@ -236,13 +240,13 @@ def test_pair_just_inside_the_outer_radius_is_found(n):
     v = np.zeros((n, 3))
     v[1] = [-1.0, 0.5, 0.0]
     none = np.zeros((0, 3))
-    A, A_dot = law_avoidance(p, v, none, [], [], all_pairs(n), 0.1)
-    ref = reference_avoidance(p, v, none, [], [], all_pairs(n), 0.1)
+    A, A_dot = law_avoidance(p, v, none, [], [], all_pairs(n), (0.1, 0.0))
+    ref = reference_avoidance(p, v, none, [], [], all_pairs(n), (0.1, 0.0))
     assert np.abs(ref[1][0]).max() > 1e-4
     assert_close(A_dot, ref[1])
     assert_close(A, ref[0])
     p[1, 0] = R_OUT  # exactly on the edge: inactive
-    A, A_dot = law_avoidance(p, v, none, [], [], all_pairs(n), 0.1)
+    A, A_dot = law_avoidance(p, v, none, [], [], all_pairs(n), (0.1, 0.0))
     assert not A.any() and not A_dot.any()
 
 
@@ -250,13 +254,13 @@ def test_coincident_and_far_apart():
     p = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [20.0, 0.0, 0.0]])
     v = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
     none = np.zeros((0, 3))
-    for clamp in (0.1, 0.0):
+    for clamp in ((0.1, 0.0), (0.0, 0.0), (0.05, 1.0)):
         A, A_dot = law_avoidance(p, v, none, [], [], all_pairs(3), clamp)
         ref_A, ref_A_dot = reference_avoidance(p, v, none, [], [], all_pairs(3), clamp)
         np.testing.assert_array_equal(A, ref_A)  # B(floor) times a zero vector
         assert np.all(np.isfinite(A_dot))
         assert_close(A_dot, ref_A_dot)
-    A, A_dot = law_avoidance(p[[0, 2]], v[[0, 2]], none, [], [], all_pairs(2), 0.1)
+    A, A_dot = law_avoidance(p[[0, 2]], v[[0, 2]], none, [], [], all_pairs(2), (0.1, 0.0))
     assert not A.any() and not A_dot.any()
 
 
@@ -264,12 +268,12 @@ def test_obstacles_only_and_nothing_in_reach():
     far = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
     vf = np.ones((2, 3))
     c1 = np.array([[0.0, 2.0, 0.0]])
-    A, A_dot = law_avoidance(far, vf, c1, [1.5], [2.5], all_pairs(2), 0.1)
-    ref_A, ref_A_dot = reference_avoidance(far, vf, c1, [1.5], [2.5], all_pairs(2), 0.1)
+    A, A_dot = law_avoidance(far, vf, c1, [1.5], [2.5], all_pairs(2), (0.1, 0.0))
+    ref_A, ref_A_dot = reference_avoidance(far, vf, c1, [1.5], [2.5], all_pairs(2), (0.1, 0.0))
     assert np.abs(ref_A[0]).max() > 0.0 and not ref_A[1].any()
     assert_close(A, ref_A)
     assert_close(A_dot, ref_A_dot)
-    A, A_dot = law_avoidance(far, vf, np.zeros((0, 3)), [], [], all_pairs(2), 0.1)
+    A, A_dot = law_avoidance(far, vf, np.zeros((0, 3)), [], [], all_pairs(2), (0.1, 0.0))
     np.testing.assert_array_equal(A, 0.0)
     np.testing.assert_array_equal(A_dot, 0.0)
 
@@ -307,7 +311,8 @@ def reference_outer(p, v, centers, inner, outer, W, P) -> np.ndarray:
     """The outer loop's A (its own weights and radii) by the all-pairs sums."""
     n = len(p)
     A = np.zeros((n, 3))
-    f1, f2, clamp = np.asarray(P["obstacle_weight"]), np.asarray(P["repulsion_weight"]), P["barrier_clamp"]
+    f1, f2 = np.asarray(P["obstacle_weight"]), np.asarray(P["repulsion_weight"])
+    clamp = (P["barrier_clamp"], 1.0 if P["barrier_extension"] == "tangent" else 0.0)
     for k in range(len(centers)):
         A += f1 * reference_sum((p - centers[k])[:, None], v[:, None], np.ones((n, 1)), inner[k], outer[k], clamp)[0]
     rel = p[:, None, :] - p[None, :, :]

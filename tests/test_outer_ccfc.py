@@ -105,7 +105,7 @@ def test_obstacle_and_repulsion_terms_by_hand_and_their_sign():
     c = started(OuterCcfc, params, x)
     r12 = x["position"][0] - x["position"][1]
     d12 = float(np.linalg.norm(r12))
-    assert 1.65 < d12 < 3.0  # above the clamp floor 1.5 + 0.1 (3 - 1.5)
+    assert 1.575 < d12 < 3.0  # above the barrier floor 1.5 + 0.05 (3 - 1.5)
     rep = F * barrier_by_hand(d12, 1.5, 3.0) * r12
     obs = F * barrier_by_hand(2.0, 1.5, 2.5) * (x["position"][0] - obstacle)
     A = np.array([obs + rep, -rep])
@@ -119,8 +119,8 @@ def test_obstacle_and_repulsion_terms_by_hand_and_their_sign():
 
 
 def test_repulsion_inside_the_clamp_floor_and_neighbours_only_pairs():
-    """Closer than r + clamp (R - r) = 1.65 m the barrier holds its value there; with ``repulsion_pairs =
-    "neighbours"`` only graph neighbours repel (followers 1 and 3 are not neighbours on a path)."""
+    """Closer than the default floor r + 0.05 (R - r) = 1.575 m the barrier holds its value there; with
+    ``repulsion_pairs = "neighbours"`` only graph neighbours repel (followers 1 and 3 are not neighbours on a path)."""
     params = {
         "n_agents": 3,
         "adjacency": [[0.0, 1.0, 0.0], [1.0, 0.0, 1.0], [0.0, 1.0, 0.0]],
@@ -129,10 +129,10 @@ def test_repulsion_inside_the_clamp_floor_and_neighbours_only_pairs():
         "mass": [1.0] * 3,
         **NO_OBSTACLES,
     }
-    p = np.array([[0.0, 0.0, 0.0], [0.0, 1.6, 0.0], [0.0, 0.0, 2.0]])
+    p = np.array([[0.0, 0.0, 0.0], [0.0, 1.55, 0.0], [0.0, 0.0, 2.0]])
     x = {**TWO, "position": p, "velocity": np.zeros((3, 3)), "quaternion": np.tile([0.0, 0.0, 0.0, 1.0], (3, 1))}
-    b_clamped, b13, b23 = barrier_by_hand(1.65, 1.5, 3.0), barrier_by_hand(2.0, 1.5, 3.0), barrier_by_hand(
-        np.sqrt(1.6**2 + 4.0), 1.5, 3.0)  # fmt: skip
+    b_clamped, b13, b23 = barrier_by_hand(1.575, 1.5, 3.0), barrier_by_hand(2.0, 1.5, 3.0), barrier_by_hand(
+        np.sqrt(1.55**2 + 4.0), 1.5, 3.0)  # fmt: skip
     every = started(OuterCcfc, params, x).outputs["avoidance"]
     want = F * np.array([
         b_clamped * (p[0] - p[1]) + b13 * (p[0] - p[2]),

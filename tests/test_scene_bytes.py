@@ -206,8 +206,8 @@ START_TIME = foxglove.DEFAULT_START_TIME
 
 # --- the comparison -------------------------------------------------------------------------------------------
 OBSTACLES = [
-    {"center": [0.004079005, 50.0, 10.0], "inner_radius": 1.5, "outer_radius": 2.5, "body_radius": 0.5},
-    {"center": [-0.008306534, 106.0, 23.5], "inner_radius": 1.5, "outer_radius": 2.5, "body_radius": 0.5},
+    {"center": [0.00414942916985869, 50.0, 10.0], "inner_radius": 1.5, "outer_radius": 2.5, "body_radius": 0.5},
+    {"center": [-0.008291710873238416, 106.0, 23.5], "inner_radius": 1.5, "outer_radius": 2.5, "body_radius": 0.5},
 ]
 
 
