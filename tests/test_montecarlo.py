@@ -6,6 +6,8 @@ The studies are short (1 s runs, window 1 s and δ = 10 m so that the runs do se
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import textwrap
@@ -155,12 +157,18 @@ def test_local_study_outputs(local_study):
     # Table 1 is the population statistics of the per-run T_c, and those are what `analyze` reports
     for m, row in zip(("aftntsc", "ccfc"), summary["table"]):
         recs = [r for r in summary["runs"] if r["method"] == m]
-        tc = [analyze_log(out / r["log"], threshold=10, window=1, hold=0)["convergence_time_s"] for r in recs]
+        reports = [analyze_log(out / r["log"], threshold=10, window=1, hold=0) for r in recs]
+        tc = [rep["convergence_time_s"] for rep in reports]
         assert [r["convergence_time_s"] for r in recs] == tc
+        for r, rep in zip(recs, reports):  # each run's peak command, as analyze reports it, in the record
+            assert (r["peak_thrust_N"], r["peak_torque_Nm"]) == (rep["peak_thrust_N"]["value"],
+                                                                  rep["peak_torque_Nm"]["value"])  # fmt: skip
         st = population_statistics(tc)
         assert (row["mean_s"], row["variance_s2"], row["min_s"], row["max_s"]) == (st.mean, st.variance, st.min, st.max)
     csv_lines = (out / "table1.csv").read_text().splitlines()
     assert csv_lines[0] == ",".join(mc.TABLE_COLUMNS) and len(csv_lines) == 3
+    runs = list(csv.DictReader(io.StringIO((out / "runs.csv").read_text())))
+    assert [float(r["peak_thrust_N"]) for r in runs] == [r["peak_thrust_N"] for r in summary["runs"]]
     md = (out / "table1.md").read_text()
     assert "| aftntsc | 3 | 3 |" in md and "population variance" in md
 

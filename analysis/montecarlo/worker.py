@@ -50,6 +50,8 @@ def _measure(path: Path, task: RunTask) -> dict[str, Any]:
         "steady_residual_m": rep["steady_residual_m"],
         "min_separation": {k: sep[k] for k in keep_sep} if sep else None,
         "min_obstacle_distance": {k: obs[k] for k in keep_obs} if obs else None,
+        "peak_thrust_N": (rep["peak_thrust_N"] or {}).get("value"),
+        "peak_torque_Nm": (rep["peak_torque_Nm"] or {}).get("value"),
         "diverged": rep["diverged"],
         "log_status": rep["status"],
         "analysis_warnings": rep["warnings"],
