@@ -2,12 +2,15 @@
 
 This module imports nothing heavy: :func:`entry` installs the SIGINT/SIGTERM handlers before click and
 the command modules are imported, so a signal at any moment ends the command with exit 130 / 143 and
-one line on stderr, never a traceback or click's "Aborted!" (exit 1). The handler raises
-:class:`~quadfleet.errors.Interrupted`; on its way out every ``finally`` removes the temporary files of
+one line on stderr, never a traceback or click's "Aborted!" (exit 1). The handler records the signal and
+raises :class:`~quadfleet.errors.Interrupted`; on its way out every ``finally`` removes the temporary files of
 the command (an unstarted run log, a half-written table), and the parts that must finish cleanly install
 their own handlers meanwhile (a run's step loop stops at its next step and finishes its log; a Monte Carlo
 study stops its workers and writes the summary of the finished runs). A second signal while the first
-one is being handled is ignored, so that the clean-up itself is not cut short.
+one is being handled is ignored, so that the clean-up itself is not cut short. Python drops the
+exception when the signal lands in a weakref callback or an import lock's clean-up; the record catches
+that case: no output is committed after it (``core.files.AtomicOutput.commit``, the run's start) and the
+command still exits 130 / 143.
 
 Only the interpreter's own start-up (before this module runs, a few tens of ms) keeps Python's default
 behaviour: SIGINT raises KeyboardInterrupt, SIGTERM ends the process (the shell reports 130 / 143 either
@@ -20,18 +23,21 @@ import signal
 import sys
 import warnings
 
-from quadfleet.errors import Interrupted
-
-#: the first signal the command received (None: none)
-received: int | None = None
+from quadfleet.errors import Interrupted, interrupt_taken, raise_if_interrupted, record_interrupt
 
 
 def _on_signal(signum: int, frame: object) -> None:
-    global received
-    if received is not None:  # already stopping: let the clean-up finish
+    if interrupt_taken() is not None:  # already stopping: let the clean-up finish
         return
-    received = signum
+    record_interrupt(signum)
     raise Interrupted(signum)
+
+
+def _quiet_dropped_interrupt(info) -> None:
+    """Python prints an exception it had to drop; a dropped :class:`Interrupted` is recorded and raised
+    again later (:func:`~quadfleet.errors.raise_if_interrupted`), so it needs no traceback."""
+    if not isinstance(info.exc_value, Interrupted):
+        sys.__unraisablehook__(info)
 
 
 def install_signal_handlers() -> None:
@@ -40,6 +46,7 @@ def install_signal_handlers() -> None:
     A signal the command was started with ignored stays ignored, as Python itself does for SIGINT (a
     shell starts background jobs with SIGINT ignored, so that Ctrl-C reaches only the foreground job).
     """
+    sys.unraisablehook = _quiet_dropped_interrupt
     for sig in (signal.SIGINT, signal.SIGTERM):
         if signal.getsignal(sig) is not signal.SIG_IGN:
             signal.signal(sig, _on_signal)
@@ -72,6 +79,7 @@ def entry() -> None:
             code = 0
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        raise_if_interrupted()  # a signal whose exception was dropped on the way
     except Interrupted as exc:
         _say(f"interrupted by {signal.Signals(exc.signum).name}")
         code = exc.exit_code

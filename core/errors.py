@@ -75,3 +75,41 @@ class Interrupted(BaseException):
     @property
     def exit_code(self) -> int:
         return 128 + self.signum
+
+
+#: the signal the command's handler took (None: none), and whether nothing has handled it yet. Python drops
+#: an exception that a signal handler raises inside a weakref callback, a ``__del__`` or an import lock's
+#: clean-up, so a command may go on without seeing its :class:`Interrupted`; whatever commits output
+#: checks the record first, and code that catches the exception on purpose marks it handled.
+_interrupt_taken: int | None = None
+_interrupt_pending = False
+
+
+def record_interrupt(signum: int) -> None:
+    """Note that the command's signal handler took ``signum`` (it raises :class:`Interrupted` next)."""
+    global _interrupt_taken, _interrupt_pending
+    _interrupt_taken, _interrupt_pending = int(signum), True
+
+
+def interrupt_taken() -> int | None:
+    """The signal the command's handler took, or None."""
+    return _interrupt_taken
+
+
+def interrupt_handled() -> None:
+    """The :class:`Interrupted` was caught on purpose (a study that writes the summary of its finished
+    runs): output may be committed again."""
+    global _interrupt_pending
+    _interrupt_pending = False
+
+
+def interrupt_pending() -> int | None:
+    """The signal taken and not handled yet, or None."""
+    return _interrupt_taken if _interrupt_pending else None
+
+
+def raise_if_interrupted() -> None:
+    """Raise :class:`Interrupted` again if the command's handler took a signal that nothing has handled
+    (its exception may have been dropped on the way)."""
+    if _interrupt_pending:
+        raise Interrupted(_interrupt_taken)

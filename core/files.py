@@ -25,7 +25,7 @@ import stat
 from collections.abc import Iterable
 from pathlib import Path
 
-from quadfleet.errors import OutputError
+from quadfleet.errors import Interrupted, OutputError, interrupt_pending
 
 #: name length limit when the file system does not say (``pathconf`` unavailable)
 DEFAULT_NAME_MAX = 255
@@ -207,8 +207,12 @@ class AtomicOutput:
         """Write what is buffered, close, and move the file over the destination; returns it.
 
         :class:`OutputError` if the data or the rename fail; the new file then stays at :attr:`temp`
-        (``keep_on_failure``, for a log worth keeping) or is removed.
+        (``keep_on_failure``, for a log worth keeping) or is removed. :class:`Interrupted` (the new file
+        removed) if the command's signal handler took a signal that nothing has handled.
         """
+        if interrupt_pending() is not None:  # the command was interrupted: its output never lands
+            self.discard()
+            raise Interrupted(interrupt_pending())
         try:
             self.flush()
         except OutputError:

@@ -34,7 +34,14 @@ from quadfleet.cosim.output import OUTPUT_ERROR, end_log
 from quadfleet.cosim.output import check_output_path as _check_output_path
 from quadfleet.cosim.recording import movement_watch, scene_capture, staging_plan, write_tables
 from quadfleet.cosim.safety import SafetyMonitor
-from quadfleet.errors import ComponentError, DivergenceError, Interrupted, OutputError, ScenarioError
+from quadfleet.errors import (
+    ComponentError,
+    DivergenceError,
+    Interrupted,
+    OutputError,
+    ScenarioError,
+    raise_if_interrupted,
+)
 from quadfleet.runlog import foxglove
 from quadfleet.runlog.recorder import COMPACT_SIGNALS, RunLog
 from quadfleet.scenarios.loader import dumps
@@ -236,6 +243,7 @@ def run_scenario(
         watch = movement_watch(monitor, plant.outputs["position"])
         log.flush()  # the start of the log reaches the file: a destination that cannot take it is bad input
         if handle_signals:
+            raise_if_interrupted()  # a signal before the loop whose exception was dropped: nothing is kept
             stop.install()  # restored once the log is in place
         started = True
         if background_log and master.compiled:  # the compiled loop leaves the GIL free for the writer thread

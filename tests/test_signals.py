@@ -97,6 +97,31 @@ def test_other_commands_stopped_at_once(tmp_path, command, sig, code):
     assert list(tmp_path.iterdir()) == []
 
 
+DROPPED = """
+import os, signal, sys, weakref
+from quadfleet.cli import entry
+entry.install_signal_handlers()
+class Thing: pass
+thing = Thing()
+ref = weakref.ref(thing, lambda _: os.kill(os.getpid(), signal.{sig}))
+del thing  # the handler's Interrupted is raised inside the callback, where Python drops it
+sys.argv = ["quadfleet", *sys.argv[1:]]
+entry.entry()
+"""
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("command", [["scenario", "grid", "-n", "20", "-o", "g.toml"], ["run", "-o", "x.mcap"]])
+def test_a_signal_whose_exception_python_dropped_still_stops_the_command(tmp_path, command, sig, code):
+    """A signal that lands in a weakref callback (or an import lock's clean-up) loses its exception; the
+    command must still write nothing and exit 128 + signum with its one line."""
+    script = DROPPED.format(sig=signal.Signals(sig).name)
+    proc = subprocess.run([sys.executable, "-c", script, *command], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=240, preexec_fn=_default_sigint)  # fmt: skip
+    assert proc.returncode == code and proc.stderr.strip() == f"interrupted by {signal.Signals(sig).name}", proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_study_stopped_while_preparing_writes_nothing(tmp_path):
     args = ["montecarlo", "--runs", "5", "--methods", "ccfc", "--set", "duration=0.2", "-q", "-o", "mc"]
     proc = start(args, tmp_path)

@@ -29,7 +29,7 @@ from typing import Any
 
 from quadfleet.analysis.montecarlo.study import RunTask
 from quadfleet.analysis.montecarlo.worker import NOT_RUN, execute_run, failed_record, guarded, init_worker
-from quadfleet.errors import Interrupted, QuadfleetError, ScenarioError
+from quadfleet.errors import Interrupted, QuadfleetError, ScenarioError, interrupt_handled, raise_if_interrupted
 
 LOCAL = "local"
 #: runs submitted per worker before the first of them finishes (the local pool queues one more itself)
@@ -281,10 +281,12 @@ class StudyExecutor:
             else:
                 n_workers = self._dask.workers
                 self._dask.run(tasks, fn, collect)
+            raise_if_interrupted()  # a signal whose exception was dropped on the way
         except KeyboardInterrupt:
             interrupted = True
         except Interrupted as exc:
             interrupted, signum = True, exc.signum
+            interrupt_handled()  # the summary of the finished runs is written
         wall = time.perf_counter() - t0
         if len(records) < total:
             for task in _skeletons(tasks):
