@@ -307,8 +307,13 @@ def _level_positions(values: list[str]) -> tuple[np.ndarray, list[str] | None]:
         return np.arange(len(values), dtype=float), values
 
 
+#: one marker and line style per method, so that methods whose lines coincide stay visible
+SWEEP_STYLES = (("o", "-", 7.0), ("s", "--", 4.5), ("^", ":", 4.5), ("D", "-.", 4.0))
+
+
 def fig_sweep(summary: dict[str, Any]) -> Figure:
-    """Each sweep metric against the swept value, one line per method (``None`` values left out)."""
+    """Each sweep metric against the swept value, one line per method (``None`` values left out; a level
+    where a method has no settled run is marked "none settled" on the T_c panel)."""
     sw = summary["sweep"]
     values = [str(v) for v in sw["values"]]
     x, labels = _level_positions(values)
@@ -316,21 +321,34 @@ def fig_sweep(summary: dict[str, Any]) -> Figure:
     fig, axes = _figure(2, 2, height=3.0, width=10.0)
     axes = np.asarray(axes).reshape(-1)
     colors = _colors(len(methods))
+    pad = 0.05 * (x.max() - x.min()) if len(x) > 1 and x.max() > x.min() else 0.5
     for ax, (key, label) in zip(axes, SWEEP_PANELS):
-        for c, m in zip(colors, methods):
+        for k, (c, m) in enumerate(zip(colors, methods)):
+            marker, line, size = SWEEP_STYLES[k % len(SWEEP_STYLES)]
             rows = {str(r["value"]): r for r in summary["rows"] if r["method"] == m}
             pts = [(xi, rows[v]) for xi, v in zip(x, values) if v in rows and rows[v].get(key) is not None]
+            if key == "mean_s":
+                none = [xi for xi, v in zip(x, values) if v in rows and rows[v].get(key) is None]
+                shift = (k - (len(methods) - 1) / 2) * 10.0  # points: the methods' notes side by side
+                for xi in none:
+                    ax.annotate(f"{m}: none settled", (xi, 0.04), xycoords=("data", "axes fraction"),
+                                xytext=(shift, 0), textcoords="offset points", ha="center", va="bottom",
+                                fontsize=7, rotation=90, color=c)  # fmt: skip
             if not pts:
                 continue
             xs = np.array([p[0] for p in pts])
             ys = np.array([float(p[1][key]) for p in pts])
-            ax.plot(xs, ys, "o-", color=c, label=m)
+            ax.plot(xs, ys, marker=marker, ls=line, ms=size, color=c, label=m,
+                    mfc="none" if k == 0 else c, mew=1.3)  # fmt: skip
             if key == "mean_s":
                 lo = ys - np.array([float(p[1]["min_s"]) for p in pts])
                 hi = np.array([float(p[1]["max_s"]) for p in pts]) - ys
                 ax.errorbar(xs, ys, yerr=[lo, hi], fmt="none", ecolor=c, capsize=3, alpha=0.7)
+        ax.set_xlim(x.min() - pad, x.max() + pad)
         if labels is not None:
             ax.set_xticks(x, labels)
+        else:
+            ax.set_xticks(x)
         ax.set_xlabel(sw["key"])
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
