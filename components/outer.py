@@ -192,10 +192,10 @@ def outer_parameter_specs() -> tuple[ParameterSpec, ...]:
         ),
         ParameterSpec(
             "barrier_extension",
-            "constant",
+            "tangent",
             "",
-            "below r + clamp (R - r) the barrier holds its value there (constant, default) or continues "
-            "along its tangent (tangent: it keeps growing)",
+            "below r + clamp (R - r) the barrier continues along its tangent there (tangent, default: it "
+            "keeps growing) or holds its value (constant)",
             kind="str",
             choices=("tangent", "constant"),
         ),

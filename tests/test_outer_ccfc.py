@@ -119,7 +119,7 @@ def test_obstacle_and_repulsion_terms_by_hand_and_their_sign():
 
 
 def test_repulsion_inside_the_clamp_floor_and_neighbours_only_pairs():
-    """Closer than the default floor r + 0.05 (R - r) = 1.575 m the barrier holds its value there; with
+    """Closer than the floor r + 0.05 (R - r) = 1.575 m the constant extension holds the barrier there; with
     ``repulsion_pairs = "neighbours"`` only graph neighbours repel (followers 1 and 3 are not neighbours on a path)."""
     params = {
         "n_agents": 3,
@@ -127,6 +127,7 @@ def test_repulsion_inside_the_clamp_floor_and_neighbours_only_pairs():
         "pinning": [1.0, 0.0, 0.0],
         "offsets": [[0.0, 0.0, 0.0]] * 3,
         "mass": [1.0] * 3,
+        "barrier_extension": "constant",
         **NO_OBSTACLES,
     }
     p = np.array([[0.0, 0.0, 0.0], [0.0, 1.55, 0.0], [0.0, 0.0, 2.0]])
