@@ -164,6 +164,8 @@ def run_scenario(
     log cannot be created) and ScenarioError before anything is written.
     """
     out = check_output_path(Path(output), protect)
+    if handle_signals:
+        raise_if_interrupted()  # a signal whose exception was dropped: nothing is built or written
     system = build_system(sc)
     master = Master(system)
     n_steps = step_count(float(sc["duration"]), system.step)

@@ -111,7 +111,7 @@ entry.entry()
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-@pytest.mark.parametrize("command", [["scenario", "grid", "-n", "20", "-o", "g.toml"], ["run", "-o", "x.mcap"]])
+@pytest.mark.parametrize("command", [["scenario", "grid", "-n", "20", "-o", "g.toml"], ["run", "-q", "-o", "x.mcap"]])
 def test_a_signal_whose_exception_python_dropped_still_stops_the_command(tmp_path, command, sig, code):
     """A signal that lands in a weakref callback (or an import lock's clean-up) loses its exception; the
     command must still write nothing and exit 128 + signum with its one line."""
