@@ -22,14 +22,13 @@ never needed: every schema, channel and metadata record also appears in the data
 
 from __future__ import annotations
 
-import mmap
 import struct
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import BinaryIO, Protocol
 
 import numpy as np
 
@@ -217,7 +216,7 @@ def _decompress(compression: str, payload: memoryview, size: int, crc: int) -> b
     return data
 
 
-def parse_message_index(buf: bytes | mmap.mmap, start: int, end: int) -> tuple[int, np.ndarray]:
+def parse_message_index(buf: bytes | memoryview, start: int, end: int) -> tuple[int, np.ndarray]:
     """Message Index record content -> (channel id, entries (M, 2) uint64: log time, record offset)."""
     (cid,) = _U16.unpack_from(buf, start)
     (nbytes,) = _U32.unpack_from(buf, start + 2)
@@ -376,25 +375,28 @@ class McapScanner:
             q = e
 
     # --- the pass ---------------------------------------------------------------------------------
-    def _records(self, buf: mmap.mmap | bytes) -> Iterator[tuple[int, int, int]]:
-        """(opcode, content start, content end) of each top-level record of the data section, lazily.
+    def _records(self, fh: BinaryIO, size: int) -> Iterator[tuple[int, int, bytes]]:
+        """(opcode, byte offset, content) of each top-level record of the data section, read lazily.
 
         Stops, with a warning saying where, at the first record that cannot be one of the data section:
         a header cut off, an opcode the data section cannot hold (a zero byte: a file cut and padded with
-        zeros), a length below the record's minimum or past the end of the file. Each record read moves
-        at least 9 bytes on, so a damaged tail costs time and memory bounded by the bytes before it.
+        zeros), a length below the record's minimum or past the end of the file. Each record is read
+        from the file when it is reached (no mapping of the whole file: a log larger than the address
+        space a process may use is read like any other), so a damaged tail costs time and memory bounded
+        by the bytes before it.
         """
-        size = len(buf)
         pos = len(MAGIC)
+        fh.seek(pos)
         res = self.result
         while True:
-            if pos + 9 > size:
+            head = fh.read(9) if pos + 9 <= size else b""
+            if len(head) < 9:
                 res.warnings.append(
                     f"the log ends after {pos} of {size} bytes without its footer (truncated?): analysing what was read"
                 )
                 return
-            op = buf[pos]
-            (n,) = _U64.unpack_from(buf, pos + 1)
+            op = head[0]
+            (n,) = _U64.unpack_from(head, 1)
             if op not in DATA_SECTION_OPS and op < PRIVATE_OPS:
                 res.warnings.append(
                     f"no valid record at byte {pos} (opcode 0x{op:02x}; {size - pos} bytes not read: damaged or "
@@ -417,21 +419,25 @@ class McapScanner:
             if op in (OP_DATA_END, OP_FOOTER):
                 res.complete = True
                 return
-            yield op, pos + 9, end
+            content = fh.read(n)
+            if len(content) < n:  # the file shrank while it was read
+                res.warnings.append(f"record at byte {pos} is cut off (the file ended while it was read)")
+                return
+            yield op, pos, content
             pos = end
 
-    def _units(self, records: Iterator[tuple[int, int, int]]) -> Iterator[tuple[int, int, int, list]]:
+    def _units(self, records: Iterator[tuple[int, int, bytes]]) -> Iterator[tuple[int, int, bytes, list]]:
         """The records grouped for processing: a chunk with the Message Index records that follow it
         (at most :data:`MAX_INDEX_RECORDS`), every other record on its own (with an empty list)."""
-        unit: tuple[int, int, int, list] | None = None
-        for op, start, end in records:
+        unit: tuple[int, int, bytes, list] | None = None
+        for op, pos, content in records:
             if op == OP_MESSAGE_INDEX and unit is not None and unit[0] == OP_CHUNK:
                 if len(unit[3]) < MAX_INDEX_RECORDS:
-                    unit[3].append((start, end))
+                    unit[3].append(content)
                 continue
             if unit is not None:
                 yield unit
-            unit = (op, start, end, [])
+            unit = (op, pos, content, [])
         if unit is not None:
             yield unit
 
@@ -444,38 +450,30 @@ class McapScanner:
             fh.seek(0)
             if size < len(MAGIC) or fh.read(len(MAGIC)) != MAGIC:
                 raise NotMcapError(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
-            with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-                view = memoryview(buf)
-                try:
-                    self._scan_records(buf, view)
-                finally:
-                    view.release()
+            self._scan_records(fh, size)
         return res
 
-    def _scan_records(self, buf: mmap.mmap, view: memoryview) -> None:
+    def _scan_records(self, fh: BinaryIO, size: int) -> None:
         res = self.result
 
-        def chunk_job(start: int, end: int, index_records: list[tuple[int, int]]) -> tuple[bytes, IndexedChunk | None]:
-            _, _, usize, crc, clen = _CHUNK_HEAD.unpack_from(buf, start)
-            pos = start + _CHUNK_HEAD.size
+        def chunk_job(content: bytes, index_records: list[bytes]) -> tuple[bytes, IndexedChunk | None]:
+            _, _, usize, crc, clen = _CHUNK_HEAD.unpack_from(content, 0)
+            pos = _CHUNK_HEAD.size
+            end = len(content)
             if pos + clen + 8 > end:
                 raise DamagedRecord("chunk header runs past the end of the chunk")
-            compression = bytes(buf[pos : pos + clen]).decode("ascii", "replace")
+            compression = content[pos : pos + clen].decode("ascii", "replace")
             pos += clen
-            (dlen,) = _U64.unpack_from(buf, pos)
+            (dlen,) = _U64.unpack_from(content, pos)
             pos += 8
             if pos + dlen > end:
                 raise DamagedRecord("chunk records run past the end of the chunk")
             if usize > MAX_CHUNK_BYTES:
                 raise DamagedRecord(f"chunk claims {usize} bytes uncompressed (more than {MAX_CHUNK_BYTES})")
-            payload = view[pos : pos + dlen]
+            with memoryview(content) as view:
+                data = _decompress(compression, view[pos : pos + dlen], usize, crc)
             try:
-                data = _decompress(compression, payload, usize, crc)
-            finally:
-                # released at once: a failed job's traceback keeps its frames, which must not pin the mmap
-                payload.release()
-            try:
-                indexes = [parse_message_index(buf, s, e) for s, e in index_records]
+                indexes = [parse_message_index(ic, 0, len(ic)) for ic in index_records]
             except (DamagedRecord, struct.error, ValueError):
                 return data, None
             return data, index_spans(data, indexes)
@@ -483,7 +481,7 @@ class McapScanner:
         # units in file order; a chunk's decompression is submitted when it enters the window, so up to
         # LOOKAHEAD chunks are decompressed ahead of the one being consumed
         window: deque = deque()
-        units = self._units(self._records(buf))
+        units = self._units(self._records(fh, size))
         with ThreadPoolExecutor(max_workers=self.threads) if self.threads > 0 else _InlineExecutor() as pool:
 
             def refill() -> None:
@@ -491,9 +489,9 @@ class McapScanner:
                     nxt = next(units, None)
                     if nxt is None:
                         return
-                    op, start, end, index_records = nxt
-                    fut = pool.submit(chunk_job, start, end, index_records) if op == OP_CHUNK else None
-                    window.append((op, start, end, fut))
+                    op, pos, content, index_records = nxt
+                    fut = pool.submit(chunk_job, content, index_records) if op == OP_CHUNK else None
+                    window.append((op, pos, None if op == OP_CHUNK else content, fut))
                     if op != OP_CHUNK and len(window) > 4 * LOOKAHEAD:  # many small records: consume them
                         return
 
@@ -501,13 +499,13 @@ class McapScanner:
             try:
                 refill()
                 while window:
-                    op, start, end, fut = window.popleft()
-                    where = f"the record at byte {start - 9}"
+                    op, pos, content, fut = window.popleft()
+                    where = f"the record at byte {pos}"
                     if op == OP_CHUNK:
                         refill()
                         data, indexed = fut.result()
                         if indexed is None:
-                            self._walk(data, f"the chunk at byte {start - 9}")
+                            self._walk(data, f"the chunk at byte {pos}")
                         else:
                             for cid, sink in self._sinks.items():
                                 spans = indexed.spans(cid)
@@ -516,17 +514,16 @@ class McapScanner:
                         del data, indexed
                     else:
                         if op == OP_MESSAGE:  # unchunked files
-                            cid, log_time = _MSG_HEAD.unpack_from(buf, start)
+                            cid, log_time = _MSG_HEAD.unpack_from(content, 0)
                             sink = self._sinks.get(cid)
                             if sink is not None:
-                                payload = bytes(buf[start:end])
-                                sink(payload, MESSAGE_PAYLOAD_OFFSET - 9, len(payload), log_time)
+                                sink(content, MESSAGE_PAYLOAD_OFFSET - 9, len(content), log_time)
                         elif op == OP_CHANNEL:
-                            self._on_channel(view[start:end])
+                            self._on_channel(content)
                         elif op == OP_SCHEMA:
-                            self._on_schema(view[start:end])
+                            self._on_schema(content)
                         elif op == OP_METADATA:
-                            name, values = parse_metadata(view[start:end])
+                            name, values = parse_metadata(content)
                             res.metadata[name] = values
                         refill()
             except (DamagedRecord, struct.error, UnicodeDecodeError) as exc:
