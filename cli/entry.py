@@ -19,6 +19,7 @@ way).
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import warnings
@@ -70,6 +71,9 @@ def entry() -> None:
     (quadfleet's FMU library leaves nothing to run at process exit, so a process that loaded FMUs exits
     normally: docs/fmus.md.)"""
     install_signal_handlers()
+    # one BLAS thread: quadfleet's matrices are tiny, and OpenBLAS's thread pool costs address space (and
+    # hangs at start-up when a memory limit leaves no room for it)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     warnings.formatwarning = _one_line_warning
     try:
         try:
@@ -89,5 +93,8 @@ def entry() -> None:
         code = 1
     except MemoryError:
         _say("error: not enough memory")
+        code = 1
+    except ImportError as exc:  # a shared library that cannot be mapped (a memory limit) or is missing
+        _say(f"error: cannot load a library ({exc})")
         code = 1
     sys.exit(code)

@@ -143,7 +143,7 @@ def test_one_pass_equals_the_whole_series(logs, name):
 # --- memory-capped analysis of large fleets -----------------------------------------------------------------
 
 
-def analyze_under(path: Path, limit_bytes: int) -> subprocess.CompletedProcess:
+def analyze_under(path: Path, limit_bytes: int, timeout: float = 900) -> subprocess.CompletedProcess:
     def cap() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
 
@@ -151,7 +151,7 @@ def analyze_under(path: Path, limit_bytes: int) -> subprocess.CompletedProcess:
         [sys.executable, "-m", "quadfleet.cli", "analyze", "--json", str(path)],
         capture_output=True,
         text=True,
-        timeout=900,
+        timeout=timeout,
         preexec_fn=cap,
     )
 
@@ -164,6 +164,16 @@ def test_a_large_fleet_is_analysed_within_a_memory_limit(tmp_path, n, duration, 
     r = json.loads(p.stdout)
     assert r["followers"] == n and r["sampling"]["plant_samples"] == int(round(duration * 1000)) + 1
     assert r["min_separation"]["value_m"] > 0 and r["min_obstacle_distance"] is not None
+
+
+@pytest.mark.parametrize("limit_mb", [200, 256, 320])
+def test_a_tight_memory_limit_ends_in_a_result_or_one_line(logs, limit_mb):
+    """Under an address-space limit barely above what Python and the libraries need, analyze either
+    works or says in one line that memory ran out: never a traceback, never a hang (BLAS's thread pool
+    used to hang at start-up when the limit left no room for it)."""
+    p = analyze_under(logs["sim1"], limit_mb * 2**20, timeout=120)
+    assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) <= 1, p.stderr[-2000:]
+    assert p.returncode == 0 or (p.returncode == 1 and p.stderr.startswith("error: ")), p.stderr
 
 
 # --- damaged tails ------------------------------------------------------------------------------------------
