@@ -196,11 +196,15 @@ def _decompress(compression: str, payload: memoryview, size: int, crc: int) -> b
         if compression == "zstd":
             import zstandard
 
+            declared = zstandard.frame_content_size(payload)  # -1: not in the frame header
+            if declared > size:  # decompressed at once into that much memory: refused before
+                raise DamagedRecord(f"chunk's frame claims {declared} bytes, its header says {size}")
             data = zstandard.ZstdDecompressor().decompress(payload, max_output_size=size)
         elif compression == "lz4":
             import lz4.frame
 
-            data = lz4.frame.decompress(payload)
+            # at most one byte more than the header says: a longer stream is damaged (below)
+            data = lz4.frame.LZ4FrameDecompressor().decompress(bytes(payload), max_length=size + 1)
         elif compression == "":
             data = bytes(payload)
         else:

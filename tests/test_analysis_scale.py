@@ -245,3 +245,43 @@ def test_analyze_of_a_zero_padded_log_within_a_memory_limit(tmp_path, demo_bytes
     assert p.returncode == 0, p.stderr[-2000:]
     assert "warning:" in p.stderr and "byte" in p.stderr
     assert json.loads(p.stdout)["partial"]
+
+
+def zstd_bomb(data: bytes, nth: int, size: int) -> bytes:
+    """``data`` (an MCAP log) with its ``nth`` chunk's records replaced by a zstd frame of ``size`` zero
+    bytes whose frame header says so, while the chunk header keeps its own (small) uncompressed size."""
+    import struct
+
+    import zstandard
+
+    pos, chunks = 8, []
+    while data[pos] != 0x0F:  # up to Data End
+        if data[pos] == 0x06:
+            chunks.append(pos)
+        pos += 9 + int.from_bytes(data[pos + 1 : pos + 9], "little")
+    c = chunks[nth]
+    head = data[c + 9 : c + 9 + 28]  # start, end, uncompressed size, crc
+    (clen,) = struct.unpack_from("<I", data, c + 9 + 28)
+    compression = data[c + 9 + 32 : c + 9 + 32 + clen]
+    bomb = zstandard.ZstdCompressor(level=1).compress(bytes(size))
+    body = head + struct.pack("<I", clen) + compression + struct.pack("<Q", len(bomb)) + bomb
+    old = 9 + int.from_bytes(data[c + 1 : c + 9], "little")
+    return data[:c] + bytes([0x06]) + struct.pack("<Q", len(body)) + body + data[c + old :]
+
+
+def test_a_decompression_bomb_is_refused_before_it_is_decompressed(tmp_path, demo_bytes):
+    """A chunk whose zstd frame claims 1 GiB while its header says about 1 MB: refused from the frame
+    header, so analyze's memory stays that of an ordinary log (the child's max RSS, measured by a parent
+    process of its own)."""
+    path = tmp_path / "bomb.mcap"
+    path.write_bytes(zstd_bomb(demo_bytes, 3, 2**30))
+    probe = (
+        "import resource, subprocess, sys; "
+        f"p = subprocess.run([sys.executable, '-m', 'quadfleet.cli', 'analyze', {str(path)!r}], capture_output=True, "
+        "text=True); print(p.returncode); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); "
+        "print(p.stderr)"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300).stdout
+    rc, maxrss_kb, err = out.split("\n", 2)
+    assert rc == "0" and "claims 1073741824 bytes" in err, err
+    assert int(maxrss_kb) < 400 * 1024, maxrss_kb
