@@ -315,6 +315,8 @@ def run_scenario(
     finally:
         master.terminate()
         stop.restore()
+    if stop.signum is not None and code == 0:  # arrived while the finished log was written: it stays in place
+        raise Interrupted(stop.signum)
     if (ended.status, ended.reason) != (status, reason):  # an OS error while writing or finishing the log
         status, reason, code = ended.status, ended.reason, EXIT_FAILED
     wall = time.perf_counter() - wall0

@@ -47,7 +47,10 @@ NOT_GAINS = ("backend",)
 
 def step_count(duration: float, step: float) -> int:
     """The number of communication steps of ``duration``; ScenarioError unless it is a whole number."""
-    n = int(round(duration / step))
+    ratio = duration / step
+    if not math.isfinite(ratio):
+        raise ScenarioError("duration", duration, f"is too long for communication steps of {step} s")
+    n = int(round(ratio))
     if n < 1 or abs(n * step - duration) > 1e-9 * max(1.0, duration):
         raise ScenarioError("duration", duration, f"must be a whole number of communication steps ({step} s)")
     return n

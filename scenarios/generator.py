@@ -189,6 +189,10 @@ def place_obstacles(
     return np.array(centers)
 
 
+#: the largest generated fleet: a run holds (N, N) float arrays (adjacency, repulsion weights), 0.8 GB each here
+MAX_FOLLOWERS = 10_000
+
+
 def grid_scenario(
     followers: int,
     seed: int = 0,
@@ -213,6 +217,10 @@ def grid_scenario(
             raise ScenarioError(field, value, "expected an integer")
     if followers < 1:
         raise ScenarioError("followers", followers, "must be >= 1")
+    if followers > MAX_FOLLOWERS:
+        raise ScenarioError(
+            "followers", followers, f"at most {MAX_FOLLOWERS} (the graph and repulsion weights are N x N arrays)"
+        )
     if seed < 0:
         raise ScenarioError("seed", seed, "must be >= 0")
     if obstacles < 0:

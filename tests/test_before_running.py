@@ -180,3 +180,11 @@ def test_warnings_reach_the_terminal_as_one_line_without_source():
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=240)
     assert p.returncode == 0 and p.stderr == "warning: careful\n", p.stderr
+
+
+@pytest.mark.parametrize("args", [("--set", "duration=1e306"), ("--set", "duration=1e306", "--max-steps", "0")])
+def test_a_duration_beyond_any_step_count_is_one_line(tmp_path, args):
+    out = tmp_path / "x.mcap"
+    res = CliRunner().invoke(main, ["run", "-q", *args, "-o", str(out)])
+    assert res.exit_code == 2 and res.stderr.startswith("error: duration = 1e+306: "), res.output
+    assert len(res.stderr.strip().splitlines()) == 1 and not out.exists()

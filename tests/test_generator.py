@@ -194,3 +194,8 @@ def test_cli_writes_a_scenario_that_runs(tmp_path):
     res = runner.invoke(main, ["run", str(out), "--set", "duration=0.02", "-q", "-o", str(log)])
     assert res.exit_code == 0, res.output
     assert log.stat().st_size > 0
+
+
+def test_a_fleet_beyond_the_limit_is_refused():
+    with pytest.raises(ScenarioError, match="followers = 100000000: at most"):
+        grid_scenario(100_000_000)

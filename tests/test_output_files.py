@@ -148,6 +148,18 @@ def test_a_file_size_limit_mid_run_finishes_the_log_it_could_write(tmp_path):
     assert 0.5 < r["last_sample_s"] < 3.0 and r["initial_error_m"] > 1.0
 
 
+def test_a_log_cut_before_every_topic_had_a_message_says_so(tmp_path):
+    """A file-size limit hit before the first message of some topic reached the file: the log is finished
+    (its run record says why) and analyze says in one line that the run stopped before that topic."""
+    out = tmp_path / "x.mcap"
+    p = subprocess_cli(["run", "-q", "--set", "duration=3", "-o", out], tmp_path, limit_file_size=200_000)
+    assert p.returncode == 1 and "Traceback" not in p.stderr and "File too large" in p.stderr, p.stderr
+    assert metadata(out)["run"]["status"] == "output_error"
+    res = cli("analyze", out)
+    assert res.exit_code == 2 and one_line_error(res.stderr), res.stderr
+    assert "the run stopped before any" in res.stderr and "File too large" in res.stderr
+
+
 def test_a_file_size_limit_on_the_master_path(tmp_path):
     out = tmp_path / "x.mcap"
     env_run = ["run", "-q", "--set", "duration=3", "--set", "timing.scheme=jacobi", "-o", out]
