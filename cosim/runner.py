@@ -122,6 +122,11 @@ def step_count(duration: float, step: float) -> int:
     return n
 
 
+#: the most steps one call of the compiled loop runs: its stack grows with the steps of a call (about 8 kB
+#: each), and a call of 1000 steps overflowed the main thread's 8 MB stack (a segfault)
+BLOCK_STEPS = 256
+
+
 class _StopFlag:
     """SIGINT/SIGTERM handler that only records the signal (the loop stops at its next step)."""
 
@@ -254,7 +259,8 @@ def run_scenario(
         progress_every = max(1, n_steps // 100)
         try:
             while master.k < n_steps and stop.signum is None:
-                k_stop = min(n_steps, (master.k // progress_every + 1) * progress_every)
+                next_progress = min(n_steps, (master.k // progress_every + 1) * progress_every)
+                k_stop = min(next_progress, master.k + BLOCK_STEPS)
                 flags = master.advance(k_stop, recording, watch, scene)
                 if flags & steploop.FULL:
                     recording = write_tables(log, recording)
@@ -263,7 +269,7 @@ def run_scenario(
                     monitor.check(master.time, plant.outputs["position"])
                 if flags & steploop.SCENES or master.k == k_stop:
                     write_scenes(captured())
-                if progress is not None and master.k == k_stop:
+                if progress is not None and master.k == next_progress:
                     progress(master.k, n_steps)
         finally:
             write_scenes(captured())  # what the loop captured before it stopped

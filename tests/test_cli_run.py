@@ -229,3 +229,15 @@ def test_signal_leaves_finished_log(tmp_path, sig, code):
     assert meta["run"]["status"] == "interrupted"
     assert events[-1]["kind"] == "interrupted"
     assert counts["/signals/plant"] > 10
+
+
+def test_long_blocks_of_fine_steps_run_to_the_end(tmp_path):
+    """100,000 steps of 0.2 ms: the compiled loop's stack grows with the steps of one call, and before the
+    runner bounded a call's steps, such a run overflowed the main thread's stack (a segfault)."""
+    out = tmp_path / "fine.mcap"
+    p = subprocess.run(
+        [sys.executable, "-m", "quadfleet.cli", "run", "-q", "--set", "timing.step=2e-4", "--set", "duration=20",
+         "-o", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert p.returncode == 0 and p.stdout.startswith("completed at t = 20.000 s"), (p.returncode, p.stderr[-2000:])
