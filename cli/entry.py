@@ -24,7 +24,7 @@ import signal
 import sys
 import warnings
 
-from quadfleet.errors import Interrupted, interrupt_taken, raise_if_interrupted, record_interrupt
+from quadfleet.errors import Interrupted, interrupt_pending, interrupt_taken, raise_if_interrupted, record_interrupt
 
 
 def _on_signal(signum: int, frame: object) -> None:
@@ -97,4 +97,12 @@ def entry() -> None:
     except ImportError as exc:  # a shared library that cannot be mapped (a memory limit) or is missing
         _say(f"error: cannot load a library ({exc})")
         code = 1
+    # from here on a signal ends the process the default way (the shell reports 130 / 143): raised now, an
+    # Interrupted would be dropped by the interpreter's shut-down and the command would exit 0
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is _on_signal:
+            signal.signal(sig, signal.SIG_DFL)
+    if code == 0 and interrupt_pending() is not None:  # taken after the last check above
+        _say(f"interrupted by {signal.Signals(interrupt_pending()).name}")
+        code = 128 + interrupt_pending()
     sys.exit(code)
