@@ -58,6 +58,12 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
     return f"warning: {message}\n"
 
 
+def _interrupted(signum: int) -> int:
+    """Say that the command was interrupted; its exit code (128 + signum)."""
+    _say(f"interrupted by {signal.Signals(signum).name}")
+    return Interrupted(signum).exit_code
+
+
 def _say(line: str) -> None:
     try:
         sys.stderr.write(line + "\n")
@@ -85,8 +91,7 @@ def entry() -> None:
             code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
         raise_if_interrupted()  # a signal whose exception was dropped on the way
     except Interrupted as exc:
-        _say(f"interrupted by {signal.Signals(exc.signum).name}")
-        code = exc.exit_code
+        code = _interrupted(exc.signum)
     except OSError as exc:  # one the command did not expect (its own are reported where they happen)
         where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
         _say(f"error: {exc.strerror or exc}{where}")
@@ -102,7 +107,7 @@ def entry() -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         if signal.getsignal(sig) is _on_signal:
             signal.signal(sig, signal.SIG_DFL)
-    if code == 0 and interrupt_pending() is not None:  # taken after the last check above
-        _say(f"interrupted by {signal.Signals(interrupt_pending()).name}")
-        code = 128 + interrupt_pending()
+    late = interrupt_pending()
+    if code == 0 and late is not None:  # taken after the last check above
+        code = _interrupted(late)
     sys.exit(code)

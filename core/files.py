@@ -210,9 +210,10 @@ class AtomicOutput:
         (``keep_on_failure``, for a log worth keeping) or is removed. :class:`Interrupted` (the new file
         removed) if the command's signal handler took a signal that nothing has handled.
         """
-        if interrupt_pending() is not None:  # the command was interrupted: its output never lands
+        signum = interrupt_pending()
+        if signum is not None:  # the command was interrupted: its output never lands
             self.discard()
-            raise Interrupted(interrupt_pending())
+            raise Interrupted(signum)
         try:
             self.flush()
         except OutputError:

@@ -99,13 +99,13 @@ class LogData:
                     f"{self.path}: the log was cut or damaged (incomplete{where}) before any '{topic}' message "
                     "could be read; nothing to analyse"
                 )
-            run = self.run or {}
-            if topic in self.topics and run.get("status", "completed") != "completed":
-                raise LogFormatError(
-                    f"{self.path}: the run stopped before any '{topic}' message was written "
-                    f"({run.get('status')}: {run.get('reason', '')}); nothing to analyse"
-                )
             if topic in self.topics:
+                run = self.run or {}
+                if run.get("status", "completed") != "completed":
+                    raise LogFormatError(
+                        f"{self.path}: the run stopped before any '{topic}' message was written "
+                        f"({run.get('status')}: {run.get('reason', '')}); nothing to analyse"
+                    )
                 raise LogFormatError(f"{self.path}: the topic '{topic}' is in the log but has no messages")
             have = ", ".join(sorted(t for t in self.topics if t.startswith("/signals/"))) or "none"
             raise LogFormatError(f"{self.path}: no '{topic}' messages (signal topics in the log: {have})")

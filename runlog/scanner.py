@@ -474,8 +474,7 @@ class McapScanner:
                 raise DamagedRecord("chunk records run past the end of the chunk")
             if usize > MAX_CHUNK_BYTES:
                 raise DamagedRecord(f"chunk claims {usize} bytes uncompressed (more than {MAX_CHUNK_BYTES})")
-            with memoryview(content) as view:
-                data = _decompress(compression, view[pos : pos + dlen], usize, crc)
+            data = _decompress(compression, memoryview(content)[pos : pos + dlen], usize, crc)
             try:
                 indexes = [parse_message_index(ic, 0, len(ic)) for ic in index_records]
             except (DamagedRecord, struct.error, ValueError):

@@ -186,15 +186,19 @@ def demo_bytes(tmp_path_factory):
     return path.read_bytes()
 
 
-def record_boundary(data: bytes, at: float) -> int:
-    """The offset of the last top-level record boundary before ``at`` of the file (MCAP records: opcode
-    u8, length u64, after the 8-byte magic)."""
+def top_records(data: bytes):
+    """(offset, opcode, end) of each top-level record of an MCAP file (opcode u8, length u64, after the
+    8-byte magic), up to the end of the bytes."""
     pos = 8
-    while True:
+    while pos + 9 <= len(data):
         end = pos + 9 + int.from_bytes(data[pos + 1 : pos + 9], "little")
-        if end > at * len(data):
-            return pos
+        yield pos, data[pos], end
         pos = end
+
+
+def record_boundary(data: bytes, at: float) -> int:
+    """The offset of the last top-level record boundary before ``at`` of the file."""
+    return next(pos for pos, _, end in top_records(data) if end > at * len(data))
 
 
 def scan_tail(tmp_path: Path, head: bytes, write_tail) -> tuple[list[str], int]:
@@ -254,12 +258,7 @@ def zstd_bomb(data: bytes, nth: int, size: int) -> bytes:
 
     import zstandard
 
-    pos, chunks = 8, []
-    while data[pos] != 0x0F:  # up to Data End
-        if data[pos] == 0x06:
-            chunks.append(pos)
-        pos += 9 + int.from_bytes(data[pos + 1 : pos + 9], "little")
-    c = chunks[nth]
+    c = [pos for pos, op, _ in top_records(data) if op == 0x06][nth]
     head = data[c + 9 : c + 9 + 28]  # start, end, uncompressed size, crc
     (clen,) = struct.unpack_from("<I", data, c + 9 + 28)
     compression = data[c + 9 + 32 : c + 9 + 32 + clen]
