@@ -177,6 +177,15 @@ def _load_numba():
     return numba, ""
 
 
+def _copy_span_numpy(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int) -> None:
+    """``dst[d0:d0 + n] = src[s0:s0 + n]`` for 1-D arrays (the numpy reading of ``copy_span``)."""
+    dst[d0 : d0 + n] = src[s0 : s0 + n]
+
+
+#: the numpy readings of the primitives a Python twin (:func:`python_twin`) uses instead of the
+#: compiled ones' element loops
+_PYTHON_PRIMITIVES = {"copy_span": _copy_span_numpy}
+
 _numba, WHY_NUMPY = _load_numba()
 #: True when the laws run compiled by numba, False on the numpy path
 COMPILED = _numba is not None
@@ -269,6 +278,12 @@ if COMPILED:
             a[i] = b[i]
 
     @inline_law
+    def copy_span(dst, d0, src, s0, n):
+        """``dst[d0:d0 + n] = src[s0:s0 + n]`` for 1-D arrays."""
+        for i in range(n):
+            dst[d0 + i] = src[s0 + i]
+
+    @inline_law
     def fill_normal(rng, out):
         """``out[...] = rng.standard_normal(out.shape)`` without allocating: the same draws, in C order."""
         flat = out.reshape(out.size)
@@ -343,6 +358,8 @@ else:
         """``dst[...] = src``."""
         dst[...] = src
 
+    copy_span = _copy_span_numpy
+
     def fill_normal(rng: np.random.Generator, out: np.ndarray) -> None:
         """``out[...] = rng.standard_normal(out.shape)`` (``out`` C-contiguous float64)."""
         rng.standard_normal(out=out)
@@ -376,7 +393,9 @@ def python_twin(module):
     ns: dict = {"__name__": f"{module.__name__}_python", "__file__": module.__file__}
     exec(compile(source, module.__file__, "exec"), ns)  # noqa: S102 - our own module's source
     for key, value in list(ns.items()):
-        if hasattr(value, "py_func"):
+        if key in _PYTHON_PRIMITIVES:
+            ns[key] = _PYTHON_PRIMITIVES[key]
+        elif hasattr(value, "py_func"):
             ns[key] = value.py_func
     ns["literal_unroll"] = lambda entries: entries
     return types.SimpleNamespace(**ns)

@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from quadfleet.components import dispatch
-from quadfleet.components.kernel import COMPILED, inline_law, law
+from quadfleet.components.kernel import COMPILED, copy_span, inline_law, law
 
 if COMPILED:
     from numba import literal_unroll
@@ -116,11 +116,9 @@ class SceneCapture(NamedTuple):
 def copy_in(sched: Schedule, lo: int, hi: int, ilo: int, ihi: int) -> None:
     """An entry's incoming transfers: the connected outputs into its inputs."""
     for c in range(lo, hi):
-        for i in range(sched.dst[c].shape[0]):
-            sched.dst[c][i] = sched.src[c][i]
+        copy_span(sched.dst[c], 0, sched.src[c], 0, sched.dst[c].shape[0])
     for c in range(ilo, ihi):
-        for i in range(sched.idst[c].shape[0]):
-            sched.idst[c][i] = sched.isrc[c][i]
+        copy_span(sched.idst[c], 0, sched.isrc[c], 0, sched.idst[c].shape[0])
 
 
 @inline_law
@@ -163,10 +161,7 @@ def stage_row(rec: Recording, i: int, label: float) -> int:
         if b < 0:
             rec.stages[col] = label
         else:
-            w0 = rec.r_word[r]
-            block = rec.blocks[b]
-            for c in range(n):
-                rec.stages[col + c] = block[w0 + c]
+            copy_span(rec.stages, col, rec.blocks[b], rec.r_word[r], n)
         col += n
     rec.counts[i] += 1
     return FULL if rec.counts[i] == rec.rows else 0

@@ -90,10 +90,11 @@ STAGE_ROWS = 1024
 WRITER_QUEUE = 64
 #: uncompressed size at which the writer closes a chunk
 CHUNK_BYTES = 1024 * 1024
-#: zstd level of the log's chunks. Level 3 compresses a compact 75 s paper-sim1 log (121 MB of chunk data) to
-#: 31 MB at ~300 MB/s (level 1: 35 MB at ~600 MB/s; -3: 39 MB at ~1000 MB/s), about the CPU time the
-#: full-rate log took at -3. Readers need nothing: the level is not part of the format.
-ZSTD_LEVEL = 3
+#: zstd level of the log's chunks. Level 1 compresses the compact 75 s paper-sim1 log to 40 MB (level 3:
+#: 37 MB) at about twice the speed; the difference shows where the data hardly compress, as with sensing
+#: noise (paper-sim1 with noise on every signal: 116 MB at level 1, 109 MB at level 3, the run ~25 % faster
+#: at level 1). Readers need nothing: the level is not part of the format.
+ZSTD_LEVEL = 1
 #: the interpreter's switch interval while the writer thread runs (Python's default is 5 ms). The main
 #: thread returning from a kernel waits for the GIL until the writer thread yields it, up to this long.
 #: Measured (30 s paper-sim1 runs, in-process, interleaved, best/median of 7): 5 ms 0.530/0.630 s,
