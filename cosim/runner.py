@@ -9,8 +9,10 @@ unexpected exception) with the run status in its ``run`` metadata and an ``/even
 (``cosim.output.end_log``).
 
 Signals: while the steps run (and until the log is in place) SIGINT and SIGTERM set a flag that stops
-the loop at the next step (``handle_signals``); before that they act as the caller's handlers do (the
-``quadfleet`` command raises :class:`~quadfleet.errors.Interrupted`, which discards the unstarted log).
+the loop before the next block of steps (``handle_signals``); inside a call of the compiled loop, where
+Python sees them only while numba compiles it (minutes, on a first run), they stop the run at once, its
+log finished. Before the steps they act as the caller's handlers do (the ``quadfleet`` command raises
+:class:`~quadfleet.errors.Interrupted`, which discards the unstarted log).
 """
 
 from __future__ import annotations
@@ -128,14 +130,21 @@ BLOCK_STEPS = 256
 
 
 class _StopFlag:
-    """SIGINT/SIGTERM handler that only records the signal (the loop stops at its next step)."""
+    """SIGINT/SIGTERM handler of the running loop: records the signal, and the loop stops before its next
+    block of steps. Inside a call of the compiled loop (``in_block``) it raises
+    :class:`~quadfleet.errors.Interrupted` instead: Python runs the handler there only while numba
+    compiles the loop (the first call, a minute or two), and the run then ends at once, its log finished."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        self.in_block = False
         self._previous: dict = {}
 
     def __call__(self, signum, frame) -> None:  # signal handler
         self.signum = signum
+        if self.in_block:
+            self.in_block = False
+            raise Interrupted(signum)
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -261,7 +270,9 @@ def run_scenario(
             while master.k < n_steps and stop.signum is None:
                 next_progress = min(n_steps, (master.k // progress_every + 1) * progress_every)
                 k_stop = min(next_progress, master.k + BLOCK_STEPS)
+                stop.in_block = master.compiled  # (a Python loop sees signals in FMU calls too: not there)
                 flags = master.advance(k_stop, recording, watch, scene)
+                stop.in_block = False
                 if flags & steploop.FULL:
                     recording = write_tables(log, recording)
                 if flags & steploop.MONITOR:
@@ -298,7 +309,8 @@ def run_scenario(
             raise
         if isinstance(exc, (KeyboardInterrupt, Interrupted)):  # a caller without signal handling
             status = "interrupted"
-            reason = f"stopped by {type(exc).__name__} at t = {master.time:.6f} s"
+            by = signal.Signals(exc.signum).name if isinstance(exc, Interrupted) else type(exc).__name__
+            reason = f"stopped by {by} at t = {master.time:.6f} s"
         else:
             status, reason = "error", f"{type(exc).__name__}: {exc}"
         extra["steps"] = str(master.k)

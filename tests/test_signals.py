@@ -20,11 +20,17 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from mcap.reader import make_reader
 
 from quadfleet.analysis.montecarlo import StudySettings, prepare_study
 from quadfleet.analysis.montecarlo import executors as mc_executors
 from quadfleet.analysis.sampling import draw_initial_states
 from quadfleet.cli.main import main
+from quadfleet.components import kernel
+from quadfleet.cosim.master import Master
+from quadfleet.cosim.runner import run_scenario
+from quadfleet.errors import Interrupted
+from quadfleet.scenarios.loader import load_scenario
 
 pytestmark = pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc/<pid>/status")
 
@@ -207,3 +213,27 @@ def test_an_unreachable_executor_writes_nothing(tmp_path, monkeypatch):
     assert (out / "samples.json").read_text() == '{"an": "earlier study"}'
     res = CliRunner().invoke(main, [*args[:-1], str(tmp_path / "new")], catch_exceptions=False)
     assert res.exit_code == 2 and not (tmp_path / "new").exists()
+
+
+@pytest.mark.skipif(not kernel.COMPILED, reason="the compiled loop's first call is what compiles")
+def test_a_signal_while_the_loop_compiles_stops_the_run_at_once(tmp_path, monkeypatch):
+    """The first call of the compiled loop may compile it for minutes, in Python code that sees the
+    signal: the run stops there, at t0, with its log finished (before, it stopped only after the compile
+    and the first block of steps). The compile is stood in for by Python work after the signal."""
+    original = Master.advance
+
+    def compiling_advance(self, *args):
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(1000):  # Python bytecode, where the handler runs, as in numba's compiler
+            time.sleep(0.001)
+        return original(self, *args)
+
+    monkeypatch.setattr(Master, "advance", compiling_advance)
+    out = tmp_path / "x.mcap"
+    with pytest.raises(Interrupted):
+        run_scenario(load_scenario(None, ["duration=1"]), out)
+    with out.open("rb") as fh:
+        run = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}["run"]
+    assert (run["status"], run["steps"]) == ("interrupted", "0"), run
+    assert run["reason"] == "stopped by SIGTERM at t = 0.000000 s"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.mcap"]
