@@ -46,7 +46,7 @@ def single_run(scenario: str, treatment: str, folder: Path) -> dict[str, object]
 
 def study(treatment: str, seed: int, runs: int, folder: Path) -> dict[str, object]:
     s = quadfleet.montecarlo(runs=runs, methods=("aftntsc",), output=folder / f"mc-{seed}", seed=seed,
-                             overrides=overrides(treatment), keep_logs=False)  # fmt: skip
+                             overrides=overrides(treatment), keep_logs=False, overwrite=True)  # fmt: skip
     row = s.table[0]
     recs = s.runs
     inner = quadfleet.scenario("paper-sim1", overrides(treatment))["avoidance"]["repulsion_inner_radius"]

@@ -71,7 +71,7 @@ def main() -> None:
     )
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.output or tmp)
-        study = prepare_study(settings, out)
+        study = prepare_study(settings, out, overwrite=True)
         if args.dask_local:
             from distributed import LocalCluster
 

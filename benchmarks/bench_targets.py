@@ -93,7 +93,19 @@ def main() -> None:
         study = tmp / "table1"
         shutil.rmtree(study, ignore_errors=True)
         wall, _ = best(
-            ["montecarlo", "--runs", "20", "--methods", "aftntsc,ftc,ccfc", "--workers", "2", "-q", "-o", str(study)]
+            [
+                "montecarlo",
+                "--runs",
+                "20",
+                "--methods",
+                "aftntsc,ftc,ccfc",
+                "--workers",
+                "2",
+                "-q",
+                "--overwrite",
+                "-o",
+                str(study),
+            ]
         )
         rows.append(("Table 1 study: 20 runs x 3 methods x 15 s", "<= 15 s", f"{wall:.1f} s"))
     if "help" not in skip:

@@ -104,6 +104,12 @@ def _floats(text: str) -> tuple[float, ...]:
     help="Robustness sweep: the same study once per value, with --set KEY=Vi added; writes sweep.md/.csv/.json, "
     "figures/sweep.png and one study folder per level (e.g. --sweep faults.links.failure_rate=0,0.1,0.5).",
 )
+@click.option(
+    "--overwrite",
+    is_flag=True,
+    help="Replace an earlier study in the folder: its tables, summaries and run logs are removed when the "
+    "study starts (else: an error, exit 2).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @click.option(
     "--max-steps",
@@ -129,6 +135,7 @@ def montecarlo(
     hold: float | None,
     extra_thresholds: str,
     sweep: str | None,
+    overwrite: bool,
     quiet: bool,
     max_steps: int,
 ) -> None:
@@ -181,11 +188,11 @@ def montecarlo(
         max_steps=max_steps or None,
     )
     if sweep is not None:
-        _run_sweep_command(settings, sweep, executor, workers, outdir, as_json, quiet)
+        _run_sweep_command(settings, sweep, executor, workers, outdir, as_json, quiet, overwrite)
         return
     try:
         dask_address(executor)
-        study = prepare_study(settings, outdir)
+        study = prepare_study(settings, outdir, overwrite)
     except (ScenarioError, ConnectionError_, ExecutorError, OutputError) as exc:
         fail(exc)
         return
@@ -233,7 +240,14 @@ def _interrupt_code(summary: dict) -> int:
 
 
 def _run_sweep_command(
-    settings, spec: str, executor: str, workers: int | None, outdir: str, as_json: bool, quiet: bool
+    settings,
+    spec: str,
+    executor: str,
+    workers: int | None,
+    outdir: str,
+    as_json: bool,
+    quiet: bool,
+    overwrite: bool,
 ) -> None:
     """``--sweep``: prepare every level, run all their runs in one executor, write the tables and figure."""
     from quadfleet.analysis.montecarlo import (
@@ -252,7 +266,7 @@ def _run_sweep_command(
     try:
         key, values = parse_sweep(spec)
         dask_address(executor)
-        prepared = prepare_sweep(settings, key, values, outdir)
+        prepared = prepare_sweep(settings, key, values, outdir, overwrite)
     except (ScenarioError, ConnectionError_, ExecutorError, OutputError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)

@@ -537,6 +537,7 @@ def montecarlo(
     overrides: Mapping[str, Any] | Iterable[str] | None = None,
     workers: int | None = None,
     keep_logs: bool = True,
+    overwrite: bool = False,
     progress: Any = None,
     **settings: Any,
 ) -> Study:
@@ -545,7 +546,8 @@ def montecarlo(
     Each run starts from initial positions drawn around the scenario's (the same draws for every method),
     is simulated, logged and measured from its log. ``settings``: further fields of
     :class:`quadfleet.analysis.montecarlo.StudySettings` (``duration``, ``threshold``, ``window``, ``hold``,
-    ...). ``progress``: ``callable(done, total, record)``. Returns the :class:`Study` (also in
+    ...). ``progress``: ``callable(done, total, record)``. A folder that holds an earlier study raises
+    ScenarioError unless ``overwrite`` (then its files are replaced). Returns the :class:`Study` (also in
     ``output/summary.json``, ``table1.md``, ``runs.csv``).
     """
     from quadfleet.analysis.montecarlo import StudySettings, prepare_study, run_study
@@ -561,6 +563,7 @@ def montecarlo(
             **settings,
         ),
         output,
+        overwrite,
     )
     summary = run_study(study, workers=workers, progress=progress)
     return Study(Path(output), summary)

@@ -436,3 +436,21 @@ def test_tiny_sweep(tmp_path):
     assert "| 4 | ccfc | 2 |" in (out / "sweep.md").read_text()
     png = out / "figures" / "sweep.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_an_earlier_study_is_replaced_only_with_overwrite(tmp_path):
+    """A second study into the same folder: refused (exit 2, every file as it was) unless --overwrite,
+    which removes the earlier study's files first, so none of its run logs stays beside the new ones;
+    files that are not a study's stay."""
+    out = tmp_path / "study"
+    one = ("--runs", "1", "--set", "duration=0.2", "--window", "0.2", "--hold", "0", "-q", "-o", out)
+    assert cli("--methods", "aftntsc,ccfc", *one).exit_code == 0
+    (out / "notes.txt").write_text("mine")
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    res = cli("--methods", "ftc", *one)
+    assert res.exit_code == 2 and "holds an earlier study; pass --overwrite" in res.output, res.output
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert cli("--methods", "ftc", "--overwrite", *one).exit_code == 0
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["ftc-001.mcap"]
+    assert (out / "notes.txt").read_text() == "mine"
+    assert json.loads((out / "summary.json").read_text())["study"]["methods"] == ["ftc"]

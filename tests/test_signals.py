@@ -205,7 +205,7 @@ def test_an_unreachable_executor_writes_nothing(tmp_path, monkeypatch):
     out = tmp_path / "mc"
     out.mkdir()
     (out / "samples.json").write_text('{"an": "earlier study"}')
-    args = ["montecarlo", "--runs", "2", "--methods", "ccfc", "--set", "duration=0.05", "-q",
+    args = ["montecarlo", "--runs", "2", "--methods", "ccfc", "--set", "duration=0.05", "-q", "--overwrite",
             "--executor", "dask://127.0.0.1:1", "-o", str(out)]  # fmt: skip
     res = CliRunner().invoke(main, args, catch_exceptions=False)
     assert res.exit_code == 2 and "Dask" in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.output

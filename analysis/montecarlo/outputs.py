@@ -247,6 +247,17 @@ def make_folder(path: Path, what: str = "--output") -> None:
         raise OutputError(path, describe(exc), what) from None
 
 
+def remove_files(paths: Iterable[Path], what: str = "--output") -> None:
+    """Delete these files (those already gone are fine): OutputError naming the first the OS keeps."""
+    from quadfleet.files import describe
+
+    for path in paths:
+        try:
+            path.unlink(missing_ok=True)
+        except OSError as exc:
+            raise OutputError(path, describe(exc), what) from None
+
+
 def write_samples(study: Study) -> Path:
     """``samples.json``: the draws (before the first run, so an interrupted study keeps them), run by run."""
     make_folder(study.outdir)

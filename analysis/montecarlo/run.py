@@ -15,7 +15,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from quadfleet.analysis.montecarlo.executors import LOCAL, StudyExecutor, open_executor
-from quadfleet.analysis.montecarlo.outputs import make_folder, write_samples, write_summary
+from quadfleet.analysis.montecarlo.outputs import make_folder, remove_files, write_samples, write_summary
 from quadfleet.analysis.montecarlo.statistics import summarize
 from quadfleet.analysis.montecarlo.study import RunTask, Study, TaskList
 from quadfleet.analysis.montecarlo.worker import execute_run
@@ -35,7 +35,9 @@ def temporary_logs(lists: list[TaskList], executor: StudyExecutor) -> Iterator[l
 
 
 def prepare_files(study: Study) -> None:
-    """The study folder, ``samples.json`` and ``runs/`` (before the first run)."""
+    """The study folder, ``samples.json`` and ``runs/`` (before the first run), after removing the
+    earlier study's files it replaces."""
+    remove_files(study.replaces)
     write_samples(study)
     if study.settings.keep_logs:
         make_folder(study.outdir / "runs")

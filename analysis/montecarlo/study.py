@@ -226,6 +226,22 @@ class Study:
     draws: LazyDraws
     tasks: TaskList
     notes: list[str] = field(default_factory=list)
+    #: an earlier study's files in ``outdir`` that this one replaces (removed before its first file)
+    replaces: tuple[Path, ...] = ()
+
+
+#: what a study (or a sweep) writes into its folder; a folder holding any of them holds an earlier study
+STUDY_FILES = ("samples.json", "summary.json", "runs.csv", "table1.md", "table1.csv", "sweep.json", "sweep.md",
+               "sweep.csv")  # fmt: skip
+#: the run logs of a study, in its ``runs/`` folder
+RUN_LOGS = "runs/*.mcap"
+
+
+def earlier_study(outdir: Path) -> tuple[Path, ...]:
+    """The files of an earlier study in ``outdir``: its tables, summaries and run logs."""
+    if not outdir.is_dir():
+        return ()
+    return tuple(p for p in (outdir / n for n in STUDY_FILES) if p.is_file()) + tuple(sorted(outdir.glob(RUN_LOGS)))
 
 
 def check_settings(s: StudySettings) -> None:
@@ -265,11 +281,14 @@ def check_settings(s: StudySettings) -> None:
             raise ScenarioError("--set", o, "the methods of a study are chosen with --methods")
 
 
-def prepare_study(settings: StudySettings, outdir: str | Path) -> Study:
+def prepare_study(settings: StudySettings, outdir: str | Path, overwrite: bool = False) -> Study:
     """Validate everything (scenario per method, gains, overrides, options); nothing runs or is written.
 
     Raises :class:`~quadfleet.errors.ScenarioError` (or ``ConnectionError_``). The tasks are made when
     the executor takes them; the first run's scenario is validated here, as every one is when made.
+    A folder that holds an earlier study (:func:`earlier_study`) is an error unless ``overwrite``: then
+    the earlier study's files are removed when the study starts, so none of its run logs stays beside the
+    new ones (other files in the folder are left alone).
     """
     from quadfleet.cosim.builder import build_system
     from quadfleet.scenarios.loader import load_scenario
@@ -278,6 +297,11 @@ def prepare_study(settings: StudySettings, outdir: str | Path) -> Study:
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise ScenarioError("--output", str(outdir), "exists and is not a folder")
+    earlier = earlier_study(outdir)
+    if earlier and not overwrite:
+        raise ScenarioError(
+            "--output", str(outdir), "holds an earlier study; pass --overwrite (overwrite=True) to replace it"
+        )
     duration = settings.window if settings.duration is None else float(settings.duration)
     bases: dict[str, dict[str, Any]] = {}
     for m in settings.methods:
@@ -302,7 +326,8 @@ def prepare_study(settings: StudySettings, outdir: str | Path) -> Study:
             f"the runs last {run_duration:g} s, less than the {settings.window:g} s window: the convergence "
             f"times are over [0, {run_duration:g}] s"
         )
-    return Study(settings, outdir, str(first.get("name") or "scenario"), seed, run_duration, draws, tasks, notes)
+    name = str(first.get("name") or "scenario")
+    return Study(settings, outdir, name, seed, run_duration, draws, tasks, notes, replaces=earlier)
 
 
 def with_overrides(settings: StudySettings, extra: Sequence[str]) -> StudySettings:

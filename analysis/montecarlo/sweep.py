@@ -25,7 +25,14 @@ from quadfleet.analysis.montecarlo.outputs import (
 )
 from quadfleet.analysis.montecarlo.run import prepare_files, temporary_logs
 from quadfleet.analysis.montecarlo.statistics import summarize
-from quadfleet.analysis.montecarlo.study import RunTask, Study, StudySettings, TaskChain, prepare_study
+from quadfleet.analysis.montecarlo.study import (
+    RunTask,
+    Study,
+    StudySettings,
+    TaskChain,
+    earlier_study,
+    prepare_study,
+)
 from quadfleet.analysis.montecarlo.worker import execute_run
 from quadfleet.analysis.report import jsonable
 from quadfleet.errors import ScenarioError
@@ -70,19 +77,30 @@ def level_folder(k: int) -> str:
     return f"level-{k + 1:02d}"
 
 
-def prepare_sweep(settings: StudySettings, key: str, values: Sequence[str], outdir: str | Path) -> Sweep:
+def prepare_sweep(
+    settings: StudySettings, key: str, values: Sequence[str], outdir: str | Path, overwrite: bool = False
+) -> Sweep:
     """Validate and prepare every level: ``settings`` with ``--set key=value`` appended (it wins over an
     earlier override of the same key). Every level draws the same initial states (same seed): common
-    random numbers, so the levels differ only by the swept value. Raises before anything runs."""
+    random numbers, so the levels differ only by the swept value. Raises before anything runs; a level
+    folder holding an earlier study is an error unless ``overwrite`` (``prepare_study``)."""
     from dataclasses import replace
 
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise ScenarioError("--output", str(outdir), "exists and is not a folder")
+    earlier = earlier_study(outdir)  # an earlier study or sweep in the sweep's own folder
+    if earlier and not overwrite:
+        raise ScenarioError(
+            "--output", str(outdir), "holds an earlier study; pass --overwrite (overwrite=True) to replace it"
+        )
     levels = [
-        prepare_study(replace(settings, overrides=(*settings.overrides, f"{key}={v}")), outdir / level_folder(k))
+        prepare_study(
+            replace(settings, overrides=(*settings.overrides, f"{key}={v}")), outdir / level_folder(k), overwrite
+        )
         for k, v in enumerate(values)
     ]
+    levels[0] = replace(levels[0], replaces=earlier + levels[0].replaces)
     return Sweep(key, tuple(values), outdir, levels)
 
 
