@@ -34,7 +34,7 @@ def main() -> None:
 #: what the progress bar says when a run has not made its first progress after a few seconds
 SLOW_START_HINT = (
     "no progress after 3 s: on the first run after an install or a code change numba compiles the kernels "
-    "(20-40 s, cached afterwards); large fleets also take a while to start"
+    "(a minute or two, cached afterwards); large fleets also take a while to start"
 )
 
 

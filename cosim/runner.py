@@ -10,9 +10,9 @@ unexpected exception) with the run status in its ``run`` metadata and an ``/even
 
 Signals: while the steps run (and until the log is in place) SIGINT and SIGTERM set a flag that stops
 the loop before the next block of steps (``handle_signals``); inside a call of the compiled loop, where
-Python sees them only while numba compiles it (minutes, on a first run), they stop the run at once, its
-log finished. Before the steps they act as the caller's handlers do (the ``quadfleet`` command raises
-:class:`~quadfleet.errors.Interrupted`, which discards the unstarted log).
+Python sees them only while numba compiles it (minutes, on a first run), they stop the run at once,
+before its first step: nothing is written. Before the steps they act as the caller's handlers do (the
+``quadfleet`` command raises :class:`~quadfleet.errors.Interrupted`, which discards the unstarted log).
 """
 
 from __future__ import annotations
@@ -133,7 +133,8 @@ class _StopFlag:
     """SIGINT/SIGTERM handler of the running loop: records the signal, and the loop stops before its next
     block of steps. Inside a call of the compiled loop (``in_block``) it raises
     :class:`~quadfleet.errors.Interrupted` instead: Python runs the handler there only while numba
-    compiles the loop (the first call, a minute or two), and the run then ends at once, its log finished."""
+    compiles the loop (the first call, a minute or two), and the run then ends at once: before its first
+    step, so as an interrupt before the run (nothing written, an earlier file kept)."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
@@ -303,7 +304,9 @@ def run_scenario(
         quiet.__exit__(None, None, None)
         if log.finished:  # discarded (bad input)
             raise
-        if not started:  # failed or interrupted while preparing: no log, an earlier file stays
+        # failed or interrupted while preparing, or interrupted before a step was done (while the loop
+        # compiled): no log, an earlier file stays
+        if not started or (isinstance(exc, Interrupted) and master.k == 0):
             log.discard()
             master.terminate()
             raise

@@ -454,3 +454,15 @@ def test_an_earlier_study_is_replaced_only_with_overwrite(tmp_path):
     assert sorted(p.name for p in (out / "runs").iterdir()) == ["ftc-001.mcap"]
     assert (out / "notes.txt").read_text() == "mine"
     assert json.loads((out / "summary.json").read_text())["study"]["methods"] == ["ftc"]
+
+
+def test_a_sweep_with_overwrite_removes_the_earlier_sweeps_extra_levels(tmp_path):
+    out = tmp_path / "sweep"
+    one = ("--methods", "ccfc", "--runs", "1", "--set", "duration=0.2", "--window", "0.2", "--hold", "0", "-q")
+    assert cli(*one, "--sweep", "faults.links.failure_rate=0,0.1", "-o", out).exit_code == 0
+    (out / "level-02" / "mine.txt").write_text("mine")
+    res = cli(*one, "--sweep", "faults.links.failure_rate=0", "-o", out)
+    assert res.exit_code == 2 and "holds an earlier study" in res.output, res.output
+    assert cli(*one, "--sweep", "faults.links.failure_rate=0", "--overwrite", "-o", out).exit_code == 0
+    assert sorted(p.name for p in (out / "level-02").rglob("*")) == ["mine.txt"]
+    assert json.loads((out / "sweep.json").read_text())["sweep"]["values"] == ["0"]

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from mcap.reader import make_reader
 
 from quadfleet.analysis.montecarlo import StudySettings, prepare_study
 from quadfleet.analysis.montecarlo import executors as mc_executors
@@ -218,8 +217,9 @@ def test_an_unreachable_executor_writes_nothing(tmp_path, monkeypatch):
 @pytest.mark.skipif(not kernel.COMPILED, reason="the compiled loop's first call is what compiles")
 def test_a_signal_while_the_loop_compiles_stops_the_run_at_once(tmp_path, monkeypatch):
     """The first call of the compiled loop may compile it for minutes, in Python code that sees the
-    signal: the run stops there, at t0, with its log finished (before, it stopped only after the compile
-    and the first block of steps). The compile is stood in for by Python work after the signal."""
+    signal: the run stops there, before its first step, so nothing is written and an earlier file stays
+    (before, it stopped only after the compile and the first block of steps, and replaced the file). The
+    compile is stood in for by Python work after the signal."""
     original = Master.advance
 
     def compiling_advance(self, *args):
@@ -230,10 +230,8 @@ def test_a_signal_while_the_loop_compiles_stops_the_run_at_once(tmp_path, monkey
 
     monkeypatch.setattr(Master, "advance", compiling_advance)
     out = tmp_path / "x.mcap"
+    out.write_bytes(EARLIER)
     with pytest.raises(Interrupted):
         run_scenario(load_scenario(None, ["duration=1"]), out)
-    with out.open("rb") as fh:
-        run = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}["run"]
-    assert (run["status"], run["steps"]) == ("interrupted", "0"), run
-    assert run["reason"] == "stopped by SIGTERM at t = 0.000000 s"
+    assert out.read_bytes() == EARLIER
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.mcap"]

@@ -291,9 +291,10 @@ class StudyExecutor:
         if len(records) < total:
             for task in _skeletons(tasks):
                 if task.index not in records:
-                    records[task.index] = failed_record(
-                        task, "the study was interrupted before this run finished", NOT_RUN
-                    )
+                    rec = failed_record(task, "the study was interrupted before this run finished", NOT_RUN)
+                    if not (task.log_path and os.path.exists(task.log_path)):  # no log of it was written
+                        rec["log"] = None
+                    records[task.index] = rec
         ordered = [records[k] for k in sorted(records)]
         timing = {r["index"]: r.pop("timing", None) for r in ordered}
         return ordered, Execution(self.spec, n_workers, wall, interrupted, timing, signum)

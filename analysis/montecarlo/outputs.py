@@ -248,10 +248,17 @@ def make_folder(path: Path, what: str = "--output") -> None:
 
 
 def remove_files(paths: Iterable[Path], what: str = "--output") -> None:
-    """Delete these files (those already gone are fine): OutputError naming the first the OS keeps."""
+    """Delete these files (those already gone are fine) and these folders if they are empty by then:
+    OutputError naming the first file the OS keeps."""
     from quadfleet.files import describe
 
     for path in paths:
+        if path.is_dir():
+            try:
+                path.rmdir()
+            except OSError:  # not empty: it holds files that are not the study's
+                pass
+            continue
         try:
             path.unlink(missing_ok=True)
         except OSError as exc:

@@ -244,6 +244,13 @@ def earlier_study(outdir: Path) -> tuple[Path, ...]:
     return tuple(p for p in (outdir / n for n in STUDY_FILES) if p.is_file()) + tuple(sorted(outdir.glob(RUN_LOGS)))
 
 
+def with_folders(files: tuple[Path, ...], outdir: Path) -> tuple[Path, ...]:
+    """``files`` and then the folders that hold them below ``outdir`` (``runs/``), deepest first: what
+    replacing them removes (a folder only if it is empty then)."""
+    folders = {p.parent for p in files if p.parent != outdir and outdir in p.parents}
+    return files + tuple(sorted(folders, key=lambda d: len(d.parts), reverse=True))
+
+
 def check_settings(s: StudySettings) -> None:
     """The options of a study, before anything else (ScenarioError naming the option and the value)."""
     from quadfleet.components import kernel
@@ -327,7 +334,9 @@ def prepare_study(settings: StudySettings, outdir: str | Path, overwrite: bool =
             f"times are over [0, {run_duration:g}] s"
         )
     name = str(first.get("name") or "scenario")
-    return Study(settings, outdir, name, seed, run_duration, draws, tasks, notes, replaces=earlier)
+    return Study(
+        settings, outdir, name, seed, run_duration, draws, tasks, notes, replaces=with_folders(earlier, outdir)
+    )
 
 
 def with_overrides(settings: StudySettings, extra: Sequence[str]) -> StudySettings:

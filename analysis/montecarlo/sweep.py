@@ -32,6 +32,7 @@ from quadfleet.analysis.montecarlo.study import (
     TaskChain,
     earlier_study,
     prepare_study,
+    with_folders,
 )
 from quadfleet.analysis.montecarlo.worker import execute_run
 from quadfleet.analysis.report import jsonable
@@ -90,7 +91,12 @@ def prepare_sweep(
     if outdir.exists() and not outdir.is_dir():
         raise ScenarioError("--output", str(outdir), "exists and is not a folder")
     earlier = earlier_study(outdir)  # an earlier study or sweep in the sweep's own folder
-    if earlier and not overwrite:
+    k = len(values)
+    while (outdir / level_folder(k)).is_dir():  # the levels of an earlier sweep beyond this one's
+        level = outdir / level_folder(k)
+        earlier += with_folders(earlier_study(level), outdir) + (level,)
+        k += 1
+    if any(p.is_file() for p in earlier) and not overwrite:
         raise ScenarioError(
             "--output", str(outdir), "holds an earlier study; pass --overwrite (overwrite=True) to replace it"
         )
