@@ -244,6 +244,15 @@ def earlier_study(outdir: Path) -> tuple[Path, ...]:
     return tuple(p for p in (outdir / n for n in STUDY_FILES) if p.is_file()) + tuple(sorted(outdir.glob(RUN_LOGS)))
 
 
+def refuse_earlier(outdir: Path, found: tuple[Path, ...], overwrite: bool) -> None:
+    """ScenarioError naming ``--output`` if ``found`` (:func:`earlier_study`, maybe with folders) holds a
+    file of an earlier study and ``overwrite`` was not given."""
+    if not overwrite and any(p.is_file() for p in found):
+        raise ScenarioError(
+            "--output", str(outdir), "holds an earlier study; pass --overwrite (overwrite=True) to replace it"
+        )
+
+
 def with_folders(files: tuple[Path, ...], outdir: Path) -> tuple[Path, ...]:
     """``files`` and then the folders that hold them below ``outdir`` (``runs/``), deepest first: what
     replacing them removes (a folder only if it is empty then)."""
@@ -305,10 +314,7 @@ def prepare_study(settings: StudySettings, outdir: str | Path, overwrite: bool =
     if outdir.exists() and not outdir.is_dir():
         raise ScenarioError("--output", str(outdir), "exists and is not a folder")
     earlier = earlier_study(outdir)
-    if earlier and not overwrite:
-        raise ScenarioError(
-            "--output", str(outdir), "holds an earlier study; pass --overwrite (overwrite=True) to replace it"
-        )
+    refuse_earlier(outdir, earlier, overwrite)
     duration = settings.window if settings.duration is None else float(settings.duration)
     bases: dict[str, dict[str, Any]] = {}
     for m in settings.methods:

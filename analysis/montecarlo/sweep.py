@@ -32,6 +32,7 @@ from quadfleet.analysis.montecarlo.study import (
     TaskChain,
     earlier_study,
     prepare_study,
+    refuse_earlier,
     with_folders,
 )
 from quadfleet.analysis.montecarlo.worker import execute_run
@@ -96,10 +97,7 @@ def prepare_sweep(
         level = outdir / level_folder(k)
         earlier += with_folders(earlier_study(level), outdir) + (level,)
         k += 1
-    if any(p.is_file() for p in earlier) and not overwrite:
-        raise ScenarioError(
-            "--output", str(outdir), "holds an earlier study; pass --overwrite (overwrite=True) to replace it"
-        )
+    refuse_earlier(outdir, earlier, overwrite)
     levels = [
         prepare_study(
             replace(settings, overrides=(*settings.overrides, f"{key}={v}")), outdir / level_folder(k), overwrite
