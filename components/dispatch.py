@@ -65,8 +65,17 @@ if kernel.COMPILED:
 
         return impl
 
+    from quadfleet.components import kernel_ref
+
     @overload(step, inline="always", jit_options={"nogil": True, "error_model": "numpy"})
     def _step_overload(data, t, h):
+        if kernel_ref.is_ref(data):  # a component held by reference: its kernel data, borrowed
+            kern = _KERNELS[kernel_ref.referenced(data).instance_class][1]
+
+            def impl_ref(data, t, h):
+                return kern(data.data, t, h)
+
+            return impl_ref
         kern = _KERNELS[data.instance_class][1]
 
         def impl(data, t, h):

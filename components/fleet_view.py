@@ -22,7 +22,7 @@ import numpy as np
 
 from quadfleet.components import dispatch
 from quadfleet.components.interface import Component, Variable, _port_buffers
-from quadfleet.components.kernel import law
+from quadfleet.components.kernel import COMPILED, Views, copy_views, law, views
 
 
 class Nothing(NamedTuple):
@@ -30,8 +30,8 @@ class Nothing(NamedTuple):
 
 
 class FleetViewWork(NamedTuple):
-    destinations: tuple  # 1-D float64 views of the stacked outputs' rows
-    sources: tuple  # the sources' output rows, as 1-D float64 views (int64 as their bits)
+    destinations: Views  # 1-D float64 views of the stacked outputs' rows
+    sources: Views  # the sources' output rows, as 1-D float64 views (int64 as their bits)
 
 
 class FleetViewData(NamedTuple):
@@ -46,10 +46,8 @@ class FleetViewData(NamedTuple):
 def refresh(d: FleetViewData, t: float, h: float) -> int:
     """Copy every source row into the stacked outputs."""
     w = d.work
-    for i in range(len(w.destinations)):
-        destination, source = w.destinations[i], w.sources[i]
-        for c in range(source.shape[0]):
-            destination[c] = source[c]
+    for i in range(w.sources.size.shape[0]):
+        copy_views(w.destinations, i, w.sources, i)
     return 0
 
 
@@ -107,10 +105,12 @@ class FleetView(Component):
                     raise ValueError(f"FleetView {name}: output {v.name} of {src.name} is not contiguous")
                 rows.append(_words(part))
                 at += part.shape[0]
+        self._rows = (destinations, rows)  # the memory the kernel data's tables address
         self.time = 0.0
         self._phase = "instantiated"
         self.kernel_data = FleetViewData(Nothing(), Nothing(), Nothing(), Nothing(),
-                                         FleetViewWork(tuple(destinations), tuple(rows)))  # fmt: skip
+                                         FleetViewWork(views(destinations, python=not COMPILED),
+                                                       views(rows, python=not COMPILED)))  # fmt: skip
         self._kernel_fns = dispatch.kernels_of(self.kernel_data)
         self._entry = None
 

@@ -42,6 +42,7 @@ import hashlib
 import os
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -177,6 +178,45 @@ def _load_numba():
     return numba, ""
 
 
+class Views(NamedTuple):
+    """A table of 1-D float64 arrays that a law indexes at run time (``copy_views``, ``copy_from_view``).
+
+    Compiled code reads array ``i`` from its address and length, so that a table of hundreds of arrays
+    is two integer columns, not a tuple numba would type (and LLVM optimise) element by element; the
+    numpy reading takes ``arrays[i]``. ``arrays`` also keeps the memory of the addresses alive.
+    """
+
+    address: np.ndarray  # int64 (n,) address of the first element of array i
+    size: np.ndarray  # int64 (n,) its number of elements
+    arrays: tuple  # the arrays themselves
+
+
+def views(arrays: list[np.ndarray], python: bool = True) -> Views:
+    """The :class:`Views` table of C-contiguous 1-D float64 arrays (one placeholder if there are none).
+
+    ``python``: Python code may read the table (the numpy readings need ``arrays``). Without it the
+    table holds the addresses only, and the caller keeps the arrays alive: a tuple of hundreds of arrays
+    in the arguments of compiled code costs its compile time even where nothing reads it.
+    """
+    arrays = list(arrays) or [np.zeros(1)]
+    for a in arrays:
+        if a.dtype != np.float64 or a.ndim != 1 or not a.flags.c_contiguous:
+            raise ValueError(f"a view table holds contiguous 1-D float64 arrays, not {a.dtype} {a.shape}")
+    address = np.array([a.__array_interface__["data"][0] for a in arrays], dtype=np.int64)
+    size = np.array([a.shape[0] for a in arrays], dtype=np.int64)
+    return Views(address, size, tuple(arrays) if python else ())
+
+
+def _copy_views_numpy(dst: Views, i: int, src: Views, j: int) -> None:
+    """Array ``j`` of ``src`` into array ``i`` of ``dst`` (the numpy reading of ``copy_views``)."""
+    dst.arrays[i][...] = src.arrays[j]
+
+
+def _copy_from_view_numpy(dst: np.ndarray, d0: int, src: Views, j: int, s0: int, n: int) -> None:
+    """``dst[d0:d0 + n] = src.arrays[j][s0:s0 + n]`` (the numpy reading of ``copy_from_view``)."""
+    dst[d0 : d0 + n] = src.arrays[j][s0 : s0 + n]
+
+
 def _copy_span_numpy(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int) -> None:
     """``dst[d0:d0 + n] = src[s0:s0 + n]`` for 1-D arrays (the numpy reading of ``copy_span``)."""
     dst[d0 : d0 + n] = src[s0 : s0 + n]
@@ -184,7 +224,11 @@ def _copy_span_numpy(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int)
 
 #: the numpy readings of the primitives a Python twin (:func:`python_twin`) uses instead of the
 #: compiled ones' element loops
-_PYTHON_PRIMITIVES = {"copy_span": _copy_span_numpy}
+_PYTHON_PRIMITIVES = {
+    "copy_span": _copy_span_numpy,
+    "copy_views": _copy_views_numpy,
+    "copy_from_view": _copy_from_view_numpy,
+}
 
 _numba, WHY_NUMPY = _load_numba()
 #: True when the laws run compiled by numba, False on the numpy path
@@ -277,6 +321,34 @@ if COMPILED:
         for i in range(a.size):
             a[i] = b[i]
 
+    from numba.core import types as _types
+    from numba.core.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _float_pointer(typingctx, address):
+        """The integer ``address`` as a ``double *``."""
+        sig = _types.CPointer(_types.float64)(_types.int64)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @inline_law
+    def copy_views(dst, i, src, j):
+        """Array ``j`` of the :class:`Views` table ``src`` into array ``i`` of ``dst`` (of one size)."""
+        d = _float_pointer(dst.address[i])
+        s = _float_pointer(src.address[j])
+        for c in range(dst.size[i]):
+            d[c] = s[c]
+
+    @inline_law
+    def copy_from_view(dst, d0, src, j, s0, n):
+        """``dst[d0:d0 + n] = src.arrays[j][s0:s0 + n]`` (``src`` a :class:`Views` table)."""
+        s = _float_pointer(src.address[j])
+        for c in range(n):
+            dst[d0 + c] = s[s0 + c]
+
     @inline_law
     def copy_span(dst, d0, src, s0, n):
         """``dst[d0:d0 + n] = src[s0:s0 + n]`` for 1-D arrays."""
@@ -359,6 +431,8 @@ else:
         dst[...] = src
 
     copy_span = _copy_span_numpy
+    copy_views = _copy_views_numpy
+    copy_from_view = _copy_from_view_numpy
 
     def fill_normal(rng: np.random.Generator, out: np.ndarray) -> None:
         """``out[...] = rng.standard_normal(out.shape)`` (``out`` C-contiguous float64)."""

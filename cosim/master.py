@@ -28,7 +28,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from quadfleet.components import kernel
+from quadfleet.components import kernel, kernel_ref
 from quadfleet.cosim import steploop
 from quadfleet.cosim.system import Endpoint, SystemDescription, check_system
 from quadfleet.errors import ComponentError, ConnectionError_, QuadfleetError
@@ -40,10 +40,15 @@ def _view(arrays: dict[str, np.ndarray], ep: Endpoint) -> np.ndarray:
 
 
 def _flat_views(a: np.ndarray) -> list[np.ndarray]:
-    """1-D views covering ``a`` (one if it flattens without a copy, else one per row, recursively)."""
+    """Contiguous 1-D views covering ``a``: one if it flattens without a copy into contiguous memory, else
+    one per row (recursively), one per element of a strided row."""
+    if a.size == 0:
+        return []
     flat = a.reshape(-1)
-    if a.size == 0 or np.shares_memory(flat, a):
+    if np.shares_memory(flat, a) and flat.flags.c_contiguous:
         return [flat]
+    if a.ndim == 1:
+        return [a[i : i + 1] for i in range(a.shape[0])]
     return [v for row in a for v in _flat_views(row)]
 
 
@@ -58,16 +63,35 @@ def _shapes(value) -> tuple:
     return (type(value),)
 
 
-#: a placeholder transfer (the loop's tuples of views are never empty; no range ever includes it)
-_UNUSED = (np.zeros(1), np.zeros(1))
-_UNUSED_INT = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
-
-
-#: the most components one compiled time loop takes. numba compiles the loop for the exact types of every
-#: component's data, one unrolled call each, and LLVM's time to optimise it grows much faster than the
-#: count: 4-8 components compile in about a minute, the per-vehicle layout (6 x 2 controllers + views)
-#: did not finish in ten. Beyond this the loop runs in Python over the components' compiled steps.
+#: the most groups one compiled time loop takes. numba compiles one unrolled call per group (a run of
+#: consecutive components of one type, which the loop steps through references in a loop, see
+#: ``components.kernel_ref``), and LLVM's time to optimise the loop grows much faster than their count.
+#: Beyond this the loop runs in Python over the components' compiled steps.
 COMPILED_LOOP_MAX = 8
+
+
+def _runs_of_one_type(comps: list) -> list[tuple[int, int]]:
+    """``(lo, hi)`` of each run of consecutive components whose kernel data have one numba type and may
+    be held by reference (one compiled kernel steps the whole run); every other component is a run of one."""
+    runs: list[tuple[int, int]] = []
+    last = None
+    for i, comp in enumerate(comps):
+        data = comp.kernel_data
+        key = kernel_ref.kernel_type(data) if data is not None and kernel_ref.shareable(data) else None
+        if key is not None and key == last:
+            runs[-1] = (runs[-1][0], i + 1)
+        else:
+            runs.append((i, i + 1))
+        last = key
+    return runs
+
+
+def _group(entries: list[steploop.Entry]) -> tuple:
+    """A run of entries as the loop steps it: one entry as it is, several with their data by reference
+    (a homogeneous tuple the compiled loop indexes at run time)."""
+    if len(entries) == 1:
+        return tuple(entries)
+    return tuple(e._replace(data=kernel_ref.make_ref(e.data)) for e in entries)
 
 
 class Master:
@@ -90,15 +114,16 @@ class Master:
         self.t0 = 0.0
         self.k = 0
         comps = [self.components[n] for n in self.order]
+        runs = _runs_of_one_type(comps) if kernel.COMPILED else []
         #: the loop runs compiled: every component has kernel data (and the laws are compiled), and there
-        #: are few enough of them (see :data:`COMPILED_LOOP_MAX`)
+        #: are few enough runs of components of one type (see :data:`COMPILED_LOOP_MAX`)
         self.compiled = (
-            kernel.COMPILED and all(c.kernel_data is not None for c in comps) and len(comps) <= COMPILED_LOOP_MAX
+            kernel.COMPILED and all(c.kernel_data is not None for c in comps) and len(runs) <= COMPILED_LOOP_MAX
         )
-        dst, src, idst, isrc = [_UNUSED[0]], [_UNUSED[1]], [_UNUSED_INT[0]], [_UNUSED_INT[1]]
+        dst, src = [], []
         entries = []
         for index, name in enumerate(self.order):
-            lo, ilo = len(dst), len(idst)
+            lo = len(dst)
             for s_ep, d_ep in pairs:
                 if d_ep.component != name:
                     continue
@@ -109,15 +134,21 @@ class Master:
                         f"connection {s_ep.text} -> {d_ep.text}: {s.dtype} into {d.dtype} "
                         "(connections carry float64 or int64 values of the same type)"
                     )
-                pair = (dst, src) if d.dtype == np.float64 else (idst, isrc)
                 for dv, sv in zip(_flat_views(d), _flat_views(s), strict=True):
-                    pair[0].append(dv)
-                    pair[1].append(sv)
+                    dst.append(dv.view(np.float64))
+                    src.append(sv.view(np.float64))
             comp = self.components[name]
             data = comp.kernel_data if self.compiled else comp
-            entries.append(steploop.Entry(data, self.rates[name], index, lo, len(dst), ilo, len(idst)))
+            entries.append(steploop.Entry(data, self.rates[name], index, lo, len(dst)))
+        self.entries = tuple(entries)
+        self._transfers = (dst, src)  # the memory the schedule's transfer tables address
+        if self.compiled:
+            groups = tuple(_group(entries[lo:hi]) for lo, hi in runs)
+        else:  # the Python loop: one entry per group
+            groups = tuple((e,) for e in entries)
         self.schedule = steploop.Schedule(
-            tuple(entries), tuple(dst), tuple(src), tuple(idst), tuple(isrc), 0.0, self.h,
+            groups, kernel.views(dst, python=not self.compiled), kernel.views(src, python=not self.compiled),
+            0.0, self.h,
             system.scheme == "jacobi", np.zeros(3, dtype=np.int64),
         )  # fmt: skip
         self.loop = steploop if self.compiled else kernel.python_twin(steploop)
@@ -147,12 +178,12 @@ class Master:
         self.schedule.cursor[:] = 0
         for name in self.order:
             self.components[name].enter_initialization_mode(self.t0)
-        entries = {e.index: e for e in self.schedule.entries}
+        entries = {e.index: e for e in self.entries}
         for name in self._init_order():
             comp = self.components[name]
             e = entries[self.order.index(name)]
             try:
-                self.loop.copy_in(self.schedule, e.copy_lo, e.copy_hi, e.icopy_lo, e.icopy_hi)
+                self.loop.copy_in(self.schedule, e.copy_lo, e.copy_hi)
                 comp.exit_initialization_mode()
             except QuadfleetError:
                 raise

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from quadfleet.components.kernel import views
 from quadfleet.cosim import steploop
 from quadfleet.cosim.safety import MONITOR_SLACK, MONITOR_TINY, SafetyMonitor
 from quadfleet.runlog.recorder import STAGE_ROWS, RunLog
@@ -35,11 +36,14 @@ def _root(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def staging_plan(log: RunLog, components: dict, rates: dict[str, int], every: dict[str, int]) -> steploop.Recording:
+def staging_plan(
+    log: RunLog, components: dict, rates: dict[str, int], every: dict[str, int], python: bool = True
+) -> steploop.Recording:
     """The staging of ``log``'s per-step topics; binds the topics' tables to the plan's buffers.
 
     ``every`` gives the logging cadence per topic kind (``signals``, ``vehicles``). A topic is due when
-    its component steps; its rows are labelled with the time the values refer to.
+    its component steps; its rows are labelled with the time the values refer to. ``python``: the step
+    loop runs as Python (its tables of sources must then hold the arrays, see ``kernel.views``).
     """
     topics = log.staged_topics()
     blocks: list[np.ndarray] = []
@@ -97,7 +101,7 @@ def staging_plan(log: RunLog, components: dict, rates: dict[str, int], every: di
         every=ints([every[t.kind] for t in topics]),
         rate=ints([rates[t.component] for t in topics]),
         end_label=np.array([getattr(components[t.component], "OUTPUTS_AT", "start") == "end" for t in topics]),
-        blocks=tuple(blocks) if blocks else (np.zeros(1),),
+        blocks=views(blocks, python=python),
     )
 
 

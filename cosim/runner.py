@@ -232,7 +232,7 @@ def run_scenario(
         master.initialize(0.0)
         # the plant's and leader's rows of t0 (/signals and /detail) are staged here, after the
         # initialisation; the controllers' first rows come with their first step
-        recording = staging_plan(log, comps, master.rates, every)
+        recording = staging_plan(log, comps, master.rates, every, python=not master.compiled)
         if master.loop.stage_initial(recording, 0.0):
             recording = write_tables(log, recording)
         links = (net.outputs["link_active"], net.outputs["leader_link_active"]) if net is not None else ()

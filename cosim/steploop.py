@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from quadfleet.components import dispatch
-from quadfleet.components.kernel import COMPILED, copy_span, inline_law, law
+from quadfleet.components.kernel import COMPILED, Views, copy_from_view, copy_views, inline_law, law
 
 if COMPILED:
     from numba import literal_unroll
@@ -54,20 +54,16 @@ class Entry(NamedTuple):
     data: Any  # the component's kernel data, or the component itself (stepped through step_status)
     rate: int
     index: int  # position in the schedule
-    copy_lo: int  # its transfers are copy[copy_lo:copy_hi] of the float and of the integer tables
+    copy_lo: int  # its transfers are dst/src[copy_lo:copy_hi] of the schedule
     copy_hi: int
-    icopy_lo: int
-    icopy_hi: int
 
 
 class Schedule(NamedTuple):
     """What the master needs to step the system: components in order, the copy plans, the grid."""
 
-    entries: tuple
-    dst: tuple  # 1-D float64 views: dst[c][:] = src[c]
-    src: tuple
-    idst: tuple  # 1-D int64 views
-    isrc: tuple
+    groups: tuple  # the entries in order, as tuples of consecutive entries whose data have one type
+    dst: Views  # the transfers as 1-D float64 views (int64 values as their bits): dst[c][:] = src[c]
+    src: Views
     t0: float
     h: float
     jacobi: bool
@@ -89,7 +85,7 @@ class Recording(NamedTuple):
     every: np.ndarray  # int64 (topics,) log every k-th communication point
     rate: np.ndarray  # int64 (topics,) the rate of the topic's component
     end_label: np.ndarray  # bool (topics,) outputs refer to the end of the component's step
-    blocks: tuple  # 1-D float64 views of the logged outputs (int64 outputs as their bit patterns)
+    blocks: Views  # 1-D float64 views of the logged outputs (int64 outputs as their bit patterns)
 
 
 class Watch(NamedTuple):
@@ -113,12 +109,10 @@ class SceneCapture(NamedTuple):
 
 
 @inline_law
-def copy_in(sched: Schedule, lo: int, hi: int, ilo: int, ihi: int) -> None:
+def copy_in(sched: Schedule, lo: int, hi: int) -> None:
     """An entry's incoming transfers: the connected outputs into its inputs."""
     for c in range(lo, hi):
-        copy_span(sched.dst[c], 0, sched.src[c], 0, sched.dst[c].shape[0])
-    for c in range(ilo, ihi):
-        copy_span(sched.idst[c], 0, sched.isrc[c], 0, sched.idst[c].shape[0])
+        copy_views(sched.dst, c, sched.src, c)
 
 
 @inline_law
@@ -130,18 +124,22 @@ def master_step(sched: Schedule, k: int) -> int:
     """
     t = sched.t0 + k * sched.h
     if sched.jacobi:
-        for e in literal_unroll(sched.entries):
-            if k % e.rate == 0:
-                copy_in(sched, e.copy_lo, e.copy_hi, e.icopy_lo, e.icopy_hi)
+        for early in literal_unroll(sched.groups):
+            for m in range(len(early)):
+                d = early[m]
+                if k % d.rate == 0:
+                    copy_in(sched, d.copy_lo, d.copy_hi)
     status = 0
     failed = -1
-    for e in literal_unroll(sched.entries):
-        if status == 0 and k % e.rate == 0:
-            if not sched.jacobi:
-                copy_in(sched, e.copy_lo, e.copy_hi, e.icopy_lo, e.icopy_hi)
-            status = dispatch.step(e.data, t, sched.h * e.rate)
-            if status != 0:
-                failed = e.index
+    for group in literal_unroll(sched.groups):
+        for m in range(len(group)):
+            e = group[m]
+            if status == 0 and k % e.rate == 0:
+                if not sched.jacobi:
+                    copy_in(sched, e.copy_lo, e.copy_hi)
+                status = dispatch.step(e.data, t, sched.h * e.rate)
+                if status != 0:
+                    failed = e.index
     if status != 0:
         sched.cursor[1] = failed
         sched.cursor[2] = status
@@ -161,7 +159,7 @@ def stage_row(rec: Recording, i: int, label: float) -> int:
         if b < 0:
             rec.stages[col] = label
         else:
-            copy_span(rec.stages, col, rec.blocks[b], rec.r_word[r], n)
+            copy_from_view(rec.stages, col, rec.blocks, b, rec.r_word[r], n)
         col += n
     rec.counts[i] += 1
     return FULL if rec.counts[i] == rec.rows else 0

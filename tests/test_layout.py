@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from helpers.log_compare import compare_topic, topics
 
+from quadfleet.components import kernel
 from quadfleet.components.fleet_view import FleetView
 from quadfleet.components.outer import ring_adjacency
 from quadfleet.components.outer_aftntsc import OuterAftntsc
@@ -32,6 +33,7 @@ from quadfleet.components.outer_vehicle import (
     sensed_vehicles,
 )
 from quadfleet.components.plant import PAPER_INITIAL_POSITIONS
+from quadfleet.cosim import master as master_module
 from quadfleet.cosim.builder import build_system, resolved_scenario
 from quadfleet.cosim.master import Master
 from quadfleet.cosim.runner import run_scenario
@@ -261,3 +263,21 @@ def test_paper_sim1_logs_agree_between_layouts(layout_logs):
     assert compare_topic(fleet, per_vehicle, "/detail/outer").max_abs <= 1e-9  # internals (m/s, m/s2)
     outer = compare_topic(fleet, per_vehicle, "/detail/outer")
     assert outer.per_field["thrust_vector"] <= 1e-10  # N; commands of ~10 N, relative 1e-11
+
+
+def test_the_per_vehicle_layout_runs_compiled_as_the_python_loop_does(layout_logs, tmp_path, monkeypatch):
+    """Like components step as one group through references in the compiled loop; the Python loop over
+    the same components gives the same log, to the bit."""
+    if not kernel.COMPILED:
+        pytest.skip("the numpy path runs the Python loop only")
+    master = Master(build_system(load_scenario(None, ["layout=per-vehicle", "duration=0.01"])))
+    master.terminate()
+    assert master.compiled
+    assert [len(g) for g in master.schedule.groups] == [6, 1, 6, 1, 6, 1, 1]  # outer_j, outer, inner_j, ...
+    monkeypatch.setattr(master_module, "COMPILED_LOOP_MAX", 0)
+    sc = load_scenario(None, ["duration=1", "layout=per-vehicle"])
+    result = run_scenario(sc, tmp_path / "python-loop.mcap", handle_signals=False)
+    assert result.status == "completed", result.reason
+    for topic in ("/signals/plant", "/signals/outer", "/signals/inner", "/detail/outer", "/detail/inner"):
+        diff = compare_topic(layout_logs["per-vehicle"], result.log_path, topic)
+        assert diff.messages > 0 and diff.max_abs == 0.0, topic
