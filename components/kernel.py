@@ -183,7 +183,8 @@ class Views(NamedTuple):
 
     Compiled code reads array ``i`` from its address and length, so that a table of hundreds of arrays
     is two integer columns, not a tuple numba would type (and LLVM optimise) element by element; the
-    numpy reading takes ``arrays[i]``. ``arrays`` also keeps the memory of the addresses alive.
+    numpy reading takes ``arrays[i]``. ``arrays`` is empty in a table only compiled code reads (see
+    :func:`views`); its owner then keeps the arrays alive.
     """
 
     address: np.ndarray  # int64 (n,) address of the first element of array i
@@ -217,15 +218,9 @@ def _copy_from_view_numpy(dst: np.ndarray, d0: int, src: Views, j: int, s0: int,
     dst[d0 : d0 + n] = src.arrays[j][s0 : s0 + n]
 
 
-def _copy_span_numpy(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int) -> None:
-    """``dst[d0:d0 + n] = src[s0:s0 + n]`` for 1-D arrays (the numpy reading of ``copy_span``)."""
-    dst[d0 : d0 + n] = src[s0 : s0 + n]
-
-
 #: the numpy readings of the primitives a Python twin (:func:`python_twin`) uses instead of the
 #: compiled ones' element loops
 _PYTHON_PRIMITIVES = {
-    "copy_span": _copy_span_numpy,
     "copy_views": _copy_views_numpy,
     "copy_from_view": _copy_from_view_numpy,
 }
@@ -350,12 +345,6 @@ if COMPILED:
             dst[d0 + c] = s[s0 + c]
 
     @inline_law
-    def copy_span(dst, d0, src, s0, n):
-        """``dst[d0:d0 + n] = src[s0:s0 + n]`` for 1-D arrays."""
-        for i in range(n):
-            dst[d0 + i] = src[s0 + i]
-
-    @inline_law
     def fill_normal(rng, out):
         """``out[...] = rng.standard_normal(out.shape)`` without allocating: the same draws, in C order."""
         flat = out.reshape(out.size)
@@ -430,7 +419,6 @@ else:
         """``dst[...] = src``."""
         dst[...] = src
 
-    copy_span = _copy_span_numpy
     copy_views = _copy_views_numpy
     copy_from_view = _copy_from_view_numpy
 

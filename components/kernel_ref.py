@@ -27,9 +27,8 @@ SHAREABLE_MODULES = ("quadfleet.components.",)
 if COMPILED:
     import numba
     from numba.core import cgutils, types
-    from numba.core.extending import infer_getattr, lower_getattr
+    from numba.core.extending import lower_getattr
     from numba.core.runtime.nrtdynmod import _meminfo_struct_type
-    from numba.core.typing.templates import AttributeTemplate
     from numba.experimental import structref
 
     @structref.register
@@ -44,13 +43,8 @@ if COMPILED:
 
     structref.define_proxy(KernelRef, KernelRefType, ["data"])
 
-    @infer_getattr
-    class _DataAttribute(AttributeTemplate):
-        key = KernelRefType
-
-        def resolve_data(self, typ):
-            return typ.field_dict["data"]
-
+    # structref's own ``ref.data`` increments the reference count of every array in the structure (and
+    # needs numba's runtime); this one, registered for the attribute, takes precedence over it
     @lower_getattr(KernelRefType, "data")
     def _borrow_data(context, builder, typ, value):
         """``ref.data`` without reference counting: the payload pointer of the reference's memory block
@@ -64,12 +58,9 @@ if COMPILED:
         return fields.data
 
     @law(allocates=True)
-    def _make(data):
-        return KernelRef(data)
-
-    def make_ref(data: Any) -> KernelRef:
+    def make_ref(data):
         """A reference to ``data`` (which it keeps alive)."""
-        return _make(data)
+        return KernelRef(data)
 
     def shareable(data: Any) -> bool:
         """True when components with this kernel data may be stepped through references."""

@@ -123,6 +123,7 @@ def master_step(sched: Schedule, k: int) -> int:
     inside a loop over components of different types: a status carries it out).
     """
     t = sched.t0 + k * sched.h
+    # (each literal_unroll loop needs variable names of its own: numba refuses a name defined in two)
     if sched.jacobi:
         for early in literal_unroll(sched.groups):
             for m in range(len(early)):
